@@ -1,0 +1,30 @@
+"""Feature keys and shapes shared by environments, datasets and policies (one spelling each)."""
+
+from __future__ import annotations
+
+# Camera (DESIGN section 3): depth in metres, float32, H x W.
+DEPTH_HEIGHT = 240
+DEPTH_WIDTH = 320
+
+# Gymnasium observation keys (both envs).
+OBS_DEPTH = "depth"  # (H, W) float32 metres
+OBS_TACTILE = "tactile"  # (1,) float32 in {0, 1}
+OBS_INSTRUCTION = "instruction"  # ErraTask-v0: str
+OBS_ACTION_LANGUAGE = "action_language"  # ErraSkill-v0: str
+
+# LeRobot dataset / policy batch keys.
+DEPTH_KEY = "observation.images.depth"  # image feature (H, W, 1) float32 metres; batches: (B, 1, H, W)
+STATE_KEY = "observation.state"  # (1,) float32: the tactile bit (where lerobot-dataset-viz plots it)
+NEXT_STEP_KEY = "observation.next_step"  # coarse pairs: label, the next action-language step (str)
+PLAN_KEY = "observation.remaining_plan"  # coarse pairs: the oracle's remaining plan joined by "; " (str)
+ACTION_LANGUAGE_KEY = "observation.action_language"  # rollouts: the step being executed (str)
+ACTION_KEY = "action"  # rollouts: (5,) float32 bins (x, y, z, yaw, close)
+TARGET_POSE_KEY = "target_pose"  # rollouts: (4,) float32 x_m, y_m, z_m, yaw_rad commanded
+TASK_ID_KEY = "task_id"  # str
+FAMILY_KEY = "family"  # str: short | long | hybrid
+SCENE_KEY = "scene_id"  # str: L1..L4, H1..H3
+SEED_KEY = "seed"  # int64
+SPLIT_KEY = "split"  # str: train | test
+
+ROBOT_TYPE = "erra_sim_panda"
+FPS = 1  # one frame per decision (coarse) or per primitive (rollouts)
