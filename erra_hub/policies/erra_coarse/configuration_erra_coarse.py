@@ -1,0 +1,213 @@
+"""Configuration of the ``erra_coarse`` policy: ERRA's coarse-resolution planner (paper III-A).
+
+(instruction, depth image, tactile bit) -> the next action-language step, with a frozen T5 steered by
+prefix-tuned soft prompts (``peft``), a frozen CLIP image encoder and a learned tactile embedding.
+
+Two recipes, both trained with ``lerobot-train`` (or ``erra-train-coarse``):
+
+* **Paper** (the defaults): ``backbone=google/t5-base-lm-adapt``, ``image_encoder=openai/clip-vit-base-patch32``,
+  backbone and CLIP frozen, only the soft prompts (2-layer MLP reparameterisation), the image projection
+  and the tactile embedding train; Adam, lr 5e-5, linear schedule, 10 epochs. Needs the Hugging Face Hub.
+* **Tiny** (offline, CPU): ``backbone=tiny image_encoder=tiny train_backbone=true optimizer_lr=1e-3``. The
+  tiny T5 and CLIP are built from ``T5Config``/``CLIPVisionConfig`` with random weights and a word-level
+  tokenizer built from the action-language grammar and the dataset's instructions (saved with the
+  policy). They have no pretraining to preserve, so the recipe trains them too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamConfig, LRSchedulerConfig
+from torch.optim import Optimizer
+from torch.optim.lr_scheduler import LambdaLR
+
+from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY
+
+TINY = "tiny"
+PLAN_MODES = ("next_step", "infer_all")
+DEPTH_UNITS = ("mm", "m")
+# Keys of the coarse-pairs dataset that carry text labels, not model inputs.
+LABEL_KEYS = (NEXT_STEP_KEY, PLAN_KEY)
+
+
+@LRSchedulerConfig.register_subclass("erra_linear")
+@dataclass
+class LinearSchedulerConfig(LRSchedulerConfig):
+    """Linear warmup to the peak lr, then linear decay to 0 at the last step (``transformers``' "linear").
+
+    LeRobot 0.6.1 ships no linear schedule without ``diffusers``; the paper trains with one.
+    """
+
+    num_warmup_steps: int = 0
+
+    def build(self, optimizer: Optimizer, num_training_steps: int) -> LambdaLR:
+        warmup = max(0, self.num_warmup_steps)
+
+        def lr_lambda(step: int) -> float:
+            if step < warmup:
+                return (step + 1) / (warmup + 1)
+            return max(0.0, (num_training_steps - step) / max(1, num_training_steps - warmup))
+
+        return LambdaLR(optimizer, lr_lambda, -1)
+
+
+@PreTrainedConfig.register_subclass("erra_coarse")
+@dataclass
+class ErraCoarseConfig(PreTrainedConfig):
+    """Configuration of :class:`ErraCoarsePolicy`.
+
+    Args:
+        plan_mode: ``next_step`` (ERRA: the next step, label ``observation.next_step``) or ``infer_all``
+            (the Infer-all baseline: the whole remaining plan "a; b; Done", label ``observation.remaining_plan``).
+        use_tactile: False is the "ERRA w/o touch" ablation: the tactile token T_e is left out of the input.
+        backbone: a T5 checkpoint on the Hub (or a local directory) for ``T5ForConditionalGeneration``, or
+            ``tiny`` for the offline random-init T5 described by the ``tiny_*`` fields.
+        image_encoder: a CLIP checkpoint whose vision tower encodes the depth image, or ``tiny``.
+        train_backbone: also train T5 (all weights) instead of only the soft prompts. For ``tiny``.
+        train_image_encoder: also train the CLIP vision tower (the paper keeps it frozen). For ``tiny``.
+        num_virtual_tokens: soft-prompt length (the authors' code: 5).
+        prefix_hidden_size: hidden width of the 2-layer MLP that reparameterises the soft prompts.
+        max_instruction_tokens: instructions longer than this are truncated (with a warning).
+        max_target_tokens: longest label / generation in tokens; ``None`` = 20 (next_step) or 160 (infer_all).
+        constrained_decoding: restrict generation to the action-language grammar (every output executable).
+            Greedy decoding either way.
+        depth_unit: the unit of depth in LeRobot batches. ``lerobot-train`` reads depth in
+            ``--dataset.depth_output_unit`` (default ``mm``); keep the two equal. ``predict_next_step`` always
+            takes metres.
+        depth_min_m, depth_max_m: depth range mapped to CLIP's [0, 1] intensity (nearer = brighter).
+    """
+
+    # Variants.
+    plan_mode: str = "next_step"
+    use_tactile: bool = True
+
+    # Backbones.
+    backbone: str = "google/t5-base-lm-adapt"
+    image_encoder: str = "openai/clip-vit-base-patch32"
+    train_backbone: bool = False
+    train_image_encoder: bool = False
+    # The offline `tiny` backbones (random init, built from T5Config / CLIPVisionConfig).
+    tiny_d_model: int = 64
+    tiny_num_layers: int = 2
+    tiny_num_heads: int = 4
+    tiny_d_ff: int = 128
+    tiny_image_size: int = 64
+    tiny_patch_size: int = 8
+    tiny_vision_hidden_size: int = 64
+    tiny_vision_layers: int = 2
+
+    # Soft prompts (peft prefix tuning with projection).
+    num_virtual_tokens: int = 5
+    prefix_hidden_size: int = 256
+
+    # Inputs and decoding.
+    max_instruction_tokens: int = 48
+    max_target_tokens: int | None = None
+    constrained_decoding: bool = False
+    depth_unit: str = "mm"
+    depth_min_m: float = 0.0
+    depth_max_m: float = 2.0
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,  # depth is mapped to CLIP's range inside the policy
+            "STATE": NormalizationMode.IDENTITY,  # the tactile bit stays 0/1
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    # Training preset (paper IV: Adam, lr 5e-5, linear schedule, 10 epochs).
+    optimizer_lr: float = 5e-5
+    optimizer_betas: tuple[float, float] = (0.9, 0.999)
+    optimizer_eps: float = 1e-8
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 1.0
+    scheduler_warmup_steps: int = 0
+    num_epochs: float = 10.0  # erra-train-coarse turns this into --steps when --steps is not given
+
+    push_to_hub: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.plan_mode not in PLAN_MODES:
+            raise ValueError(f"plan_mode must be one of {PLAN_MODES}, got {self.plan_mode!r}")
+        if self.depth_unit not in DEPTH_UNITS:
+            raise ValueError(f"depth_unit must be one of {DEPTH_UNITS}, got {self.depth_unit!r}")
+        if not self.backbone:
+            raise ValueError("backbone must be a T5 checkpoint id or 'tiny', got an empty string")
+        if not self.image_encoder:
+            raise ValueError("image_encoder must be a CLIP checkpoint id or 'tiny', got an empty string")
+        if self.tiny_d_model % self.tiny_num_heads:
+            raise ValueError(
+                f"tiny_d_model ({self.tiny_d_model}) must be divisible by tiny_num_heads ({self.tiny_num_heads})"
+            )
+        if self.tiny_image_size % self.tiny_patch_size:
+            raise ValueError(
+                f"tiny_image_size ({self.tiny_image_size}) must be divisible by tiny_patch_size "
+                f"({self.tiny_patch_size})"
+            )
+        if self.num_virtual_tokens < 1:
+            raise ValueError(f"num_virtual_tokens must be >= 1, got {self.num_virtual_tokens}")
+        if self.max_instruction_tokens < 1:
+            raise ValueError(f"max_instruction_tokens must be >= 1, got {self.max_instruction_tokens}")
+        if self.max_target_tokens is None:
+            self.max_target_tokens = 20 if self.plan_mode == "next_step" else 160
+        if self.max_target_tokens < 2:
+            raise ValueError(f"max_target_tokens must be >= 2, got {self.max_target_tokens}")
+        if not 0.0 <= self.depth_min_m < self.depth_max_m:
+            raise ValueError(
+                f"need 0 <= depth_min_m < depth_max_m, got depth_min_m={self.depth_min_m}, "
+                f"depth_max_m={self.depth_max_m}"
+            )
+        if not (self.num_epochs > 0 and math.isfinite(self.num_epochs)):
+            raise ValueError(f"num_epochs must be a positive number, got {self.num_epochs}")
+        if self.n_obs_steps != 1:
+            raise ValueError(f"erra_coarse plans from the current observation only; got n_obs_steps={self.n_obs_steps}")
+
+    @property
+    def label_key(self) -> str:
+        """The dataset key holding this mode's text target."""
+        return NEXT_STEP_KEY if self.plan_mode == "next_step" else PLAN_KEY
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(
+            lr=self.optimizer_lr,
+            betas=self.optimizer_betas,
+            eps=self.optimizer_eps,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> LinearSchedulerConfig:
+        return LinearSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
+
+    def validate_features(self) -> None:
+        """Drops the text labels from the inputs (the normalizer cannot tensorise strings)."""
+        for key in LABEL_KEYS:
+            self.input_features.pop(key, None)
+        if self.input_features and not self.image_features:
+            raise ValueError(
+                "erra_coarse needs a depth image input (e.g. 'observation.images.depth'); got input features "
+                f"{sorted(self.input_features)}"
+            )
+
+    @property
+    def depth_key(self) -> str:
+        """The depth image key in batches: the first visual input feature."""
+        keys = sorted(self.image_features)
+        return DEPTH_KEY if DEPTH_KEY in keys or not keys else keys[0]
+
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
