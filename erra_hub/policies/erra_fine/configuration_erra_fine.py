@@ -1,0 +1,195 @@
+"""Configuration of the ``erra_fine`` policy (paper III-B, DESIGN section 5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.optim import AdamConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from erra_hub.constants import ACTION_LANGUAGE_KEY, DEPTH_HEIGHT, DEPTH_KEY, DEPTH_WIDTH
+from erra_hub.tasks.actions import ACTION_NVEC
+
+PAD_TOKEN = "<pad>"
+UNK_TOKEN = "<unk>"
+
+
+def grammar_vocab() -> list[str]:
+    """The word vocabulary of the action-language grammar: ``[<pad>, <unk>, *sorted words]``.
+
+    Built from ``erra_hub.tasks.language.all_steps()`` so that every valid step tokenises without
+    ``<unk>``. A trained policy stores its vocabulary in its config, so it keeps loading and
+    tokenising identically even if the grammar later grows.
+    """
+    from erra_hub.policies.erra_fine.text_encoder import words
+    from erra_hub.tasks.language import all_steps
+
+    vocab = sorted({w for s in all_steps() for w in words(s)})
+    return [PAD_TOKEN, UNK_TOKEN, *vocab]
+
+
+@PreTrainedConfig.register_subclass("erra_fine")
+@dataclass
+class ErraFineConfig(PreTrainedConfig):
+    """Configuration of :class:`ErraFinePolicy`.
+
+    Inputs: depth ``observation.images.depth`` (B, 1, 240, 320) float32 metres, tactile
+    ``observation.state`` (B, 1) in {0, 1}, the action-language step
+    ``observation.action_language`` (``list[str]``). Output: ``action`` (B, 5) bins
+    (x, y, z, yaw, close), one categorical head per coordinate.
+
+    Depth is downsampled (area average) to ``depth_size`` and turned into height above the scene's
+    dominant surface (per-image median depth minus depth, in units of ``depth_scale_m``) inside the
+    network, the one place shared by BC training, PPO and inference.
+    """
+
+    # Inputs
+    input_depth_shape: tuple[int, int] = (DEPTH_HEIGHT, DEPTH_WIDTH)  # (H, W) of the camera
+    depth_size: tuple[int, int] = (120, 160)  # (H, W) the conv block sees (the authors used 120x160)
+    depth_scale_m: float = 0.1  # heights are divided by this (10 cm -> 1.0)
+    max_depth_m: float = 10.0  # upper bound of the env's depth space; larger values mean millimetres
+    use_tactile: bool = True  # False: the "w/o touch" ablation (the tactile input is zeroed)
+
+    # Action-language text encoder (L_e): word embedding + learned positions, masked mean-pool, MLP
+    vocab: list[str] = field(default_factory=grammar_vocab)
+    max_language_tokens: int = 8
+    word_embedding_dim: int = 32
+    language_dim: int = 64  # size of L_e
+    # True: text that is not an action-language step (``parse_step``) raises ValueError.
+    # False: documented fallback, unknown words map to <unk> (deterministic, never a random action).
+    strict_language: bool = True
+
+    # Network (paper Fig. 2B): Conv block over depth, MLP over g_t = (L_e, T), concat, FCs, heads
+    conv_channels: tuple[int, ...] = (32, 64, 64)
+    conv_kernels: tuple[int, ...] = (8, 4, 3)
+    conv_strides: tuple[int, ...] = (4, 2, 1)
+    coord_conv: bool = True  # add x/y coordinate channels: the action bins are absolute positions
+    depth_latent_dim: int = 256
+    g_hidden_dim: int = 64
+    hidden_dim: int = 256
+    num_fc_layers: int = 2
+    action_nvec: tuple[int, ...] = ACTION_NVEC  # (x, y, z, yaw, close) bins; must match the env
+
+    # Normalisation: none (depth is normalised inside the network, action bins are class labels)
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    # BC warm start through lerobot-train (paper: Adam, lr 1e-4)
+    optimizer_lr: float = 1e-4
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 10.0
+
+    push_to_hub: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.input_depth_shape = tuple(self.input_depth_shape)
+        self.depth_size = tuple(self.depth_size)
+        self.conv_channels = tuple(self.conv_channels)
+        self.conv_kernels = tuple(self.conv_kernels)
+        self.conv_strides = tuple(self.conv_strides)
+        self.action_nvec = tuple(self.action_nvec)
+        if len(self.input_depth_shape) != 2 or min(self.input_depth_shape) <= 0:
+            raise ValueError(f"input_depth_shape must be (H, W) > 0, got {self.input_depth_shape}")
+        if len(self.depth_size) != 2 or min(self.depth_size) <= 0:
+            raise ValueError(f"depth_size must be (H, W) > 0, got {self.depth_size}")
+        if any(d > s for d, s in zip(self.depth_size, self.input_depth_shape, strict=True)):
+            raise ValueError(
+                f"depth_size {self.depth_size} must not exceed input_depth_shape {self.input_depth_shape}"
+            )
+        if self.depth_scale_m <= 0:
+            raise ValueError(f"depth_scale_m must be > 0, got {self.depth_scale_m}")
+        if not (len(self.conv_channels) == len(self.conv_kernels) == len(self.conv_strides) > 0):
+            raise ValueError(
+                "conv_channels, conv_kernels and conv_strides must have the same non-zero length, got "
+                f"{self.conv_channels}, {self.conv_kernels}, {self.conv_strides}"
+            )
+        if len(self.action_nvec) != len(ACTION_NVEC) or min(self.action_nvec) < 2:
+            raise ValueError(
+                f"action_nvec must be 5 bin counts >= 2 (x, y, z, yaw, close), got {self.action_nvec}"
+            )
+        if len(self.vocab) < 3 or self.vocab[:2] != [PAD_TOKEN, UNK_TOKEN]:
+            raise ValueError(
+                f"vocab must start with {[PAD_TOKEN, UNK_TOKEN]} and hold words, got {self.vocab[:5]}"
+            )
+        if len(set(self.vocab)) != len(self.vocab):
+            raise ValueError("vocab has duplicate words")
+        if self.max_language_tokens < 1:
+            raise ValueError(f"max_language_tokens must be >= 1, got {self.max_language_tokens}")
+        for name in ("word_embedding_dim", "language_dim", "depth_latent_dim", "g_hidden_dim", "hidden_dim"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_fc_layers < 1:
+            raise ValueError(f"num_fc_layers must be >= 1, got {self.num_fc_layers}")
+
+    # LeRobot hooks
+    def validate_features(self) -> None:
+        """Fills the default features when built without a dataset (PPO) and checks them.
+
+        The action-language string feature is removed from ``input_features``: it is tokenised by
+        the policy itself, and the normaliser would fail on ``list[str]``.
+        """
+        if not self.input_features:
+            self.input_features = {
+                DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, *self.input_depth_shape)),
+                OBS_STATE: PolicyFeature(FeatureType.STATE, (1,)),
+            }
+        if not self.output_features:
+            self.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (len(self.action_nvec),))}
+        self.input_features.pop(ACTION_LANGUAGE_KEY, None)
+        depth = self.input_features.get(DEPTH_KEY)
+        if depth is None:
+            raise ValueError(
+                f"erra_fine needs the depth input {DEPTH_KEY!r}; got {list(self.input_features)}"
+            )
+        if tuple(depth.shape) != (1, *self.input_depth_shape):
+            raise ValueError(
+                f"{DEPTH_KEY} has shape {tuple(depth.shape)}, expected (1, *input_depth_shape) = "
+                f"{(1, *self.input_depth_shape)}; set --policy.input_depth_shape to the camera's (H, W)"
+            )
+        state = self.input_features.get(OBS_STATE)
+        if state is not None and tuple(state.shape) != (1,):
+            raise ValueError(f"{OBS_STATE} must be the tactile bit of shape (1,), got {tuple(state.shape)}")
+        action = self.output_features.get(ACTION)
+        if action is None or tuple(action.shape) != (len(self.action_nvec),):
+            raise ValueError(
+                f"erra_fine outputs {ACTION!r} of shape ({len(self.action_nvec)},); got {self.output_features}"
+            )
+
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def architecture(self) -> dict:
+        """The fields that define the network and its tokeniser (checked on resume and --init)."""
+        names = (
+            "input_depth_shape", "depth_size", "depth_scale_m", "use_tactile", "vocab", "max_language_tokens",
+            "word_embedding_dim", "language_dim", "conv_channels", "conv_kernels", "conv_strides",
+            "coord_conv", "depth_latent_dim", "g_hidden_dim", "hidden_dim", "num_fc_layers", "action_nvec",
+        )  # fmt: skip
+        return {n: getattr(self, n) for n in names}

@@ -1,0 +1,291 @@
+"""The ``erra_fine`` policy: (depth, action language, tactile) -> factorised discrete gripper action.
+
+Paper III-B / Fig. 2B: a Conv block embeds the depth image, an MLP embeds g_t = (L_e, T), the two
+latents are concatenated and passed through fully connected layers to one categorical head per
+action coordinate (x, y, z, yaw, close); a value head serves PPO. :class:`ErraFineNetwork` is the
+single network definition: the LeRobot policy below wraps it for BC (``forward``) and inference
+(``select_action``, ``act``), and ``erra_hub.rl`` plugs the same module into Stable-Baselines3 PPO.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor, nn
+
+from erra_hub.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY
+from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+from erra_hub.policies.erra_fine.text_encoder import ActionLanguageEncoder, ActionLanguageTokenizer
+from erra_hub.tasks.actions import ACTION_NAMES
+
+
+def downsample_depth(depth_m: Tensor, size: tuple[int, int]) -> Tensor:
+    """Area-averages depth to ``size``: the one resize used by BC, PPO storage and inference.
+
+    Args:
+        depth_m: (B, 1, H, W) float32 metres.
+        size: (h, w) target; a no-op when the input already has it.
+
+    Returns:
+        (B, 1, h, w) float32 metres.
+    """
+    if tuple(depth_m.shape[-2:]) == tuple(size):
+        return depth_m
+    return F.interpolate(depth_m, size=tuple(size), mode="area")
+
+
+def check_depth(depth_m: Tensor, config: ErraFineConfig, allow_downsampled: bool = False) -> Tensor:
+    """Validates a depth batch and returns it as (B, 1, H, W) float32.
+
+    Accepts (B, H, W) or (B, 1, H, W) metres with (H, W) = ``config.input_depth_shape`` (or
+    ``config.depth_size`` when ``allow_downsampled``).
+
+    Raises:
+        ValueError: wrong rank or size, NaN/inf, negative values, or values above
+            ``config.max_depth_m`` (depth in millimetres: pass ``--dataset.depth_output_unit=m``).
+    """
+    if not isinstance(depth_m, Tensor):
+        depth_m = torch.as_tensor(np.asarray(depth_m))
+    if depth_m.ndim == 3:
+        depth_m = depth_m.unsqueeze(1)
+    allowed = {tuple(config.input_depth_shape)} | ({tuple(config.depth_size)} if allow_downsampled else set())
+    if depth_m.ndim != 4 or depth_m.shape[1] != 1 or tuple(depth_m.shape[-2:]) not in allowed:
+        raise ValueError(
+            f"depth must be (B, H, W) or (B, 1, H, W) metres with (H, W) in {sorted(allowed)}, "
+            f"got shape {tuple(depth_m.shape)}"
+        )
+    depth_m = depth_m.float()
+    if not torch.isfinite(depth_m).all():
+        raise ValueError("depth contains NaN or inf")
+    lo, hi = float(depth_m.min()), float(depth_m.max())
+    if lo < 0.0:
+        raise ValueError(f"depth must be >= 0 metres, got min {lo}")
+    if hi > config.max_depth_m:
+        raise ValueError(
+            f"depth max {hi} exceeds max_depth_m={config.max_depth_m}: is it in millimetres? Depth must be "
+            "metres (lerobot-train: --dataset.depth_output_unit=m)"
+        )
+    return depth_m
+
+
+def check_tactile(tactile, batch_size: int) -> Tensor:
+    """Returns the tactile bit as (B, 1) float32; accepts (B,) or (B, 1) values in [0, 1]."""
+    t = torch.as_tensor(np.asarray(tactile) if not isinstance(tactile, Tensor) else tactile).float()
+    if t.ndim == 0:
+        t = t.reshape(1)
+    t = t.reshape(t.shape[0], -1) if t.ndim > 0 else t
+    if t.shape != (batch_size, 1):
+        raise ValueError(
+            f"tactile must have shape ({batch_size},) or ({batch_size}, 1), got {tuple(t.shape)}"
+        )
+    if not torch.isfinite(t).all() or float(t.min()) < 0.0 or float(t.max()) > 1.0:
+        raise ValueError(f"tactile must be finite values in [0, 1], got {t.flatten().tolist()[:8]}")
+    return t
+
+
+@dataclass
+class ErraFineOutput:
+    """Network output: ``logits`` (B, sum(action_nvec)) concatenated per coordinate, ``value`` (B, 1)."""
+
+    logits: Tensor
+    value: Tensor
+
+
+class ErraFineNetwork(nn.Module):
+    """The ERRA fine-resolution network (paper Fig. 2B). No input checks: callers validate.
+
+    ``forward(depth_m (B,1,H,W) metres, token_ids (B,L) int64, tactile (B,1)) -> ErraFineOutput``.
+    """
+
+    def __init__(self, config: ErraFineConfig):
+        super().__init__()
+        self.config = config
+        h, w = config.depth_size
+        in_ch = 3 if config.coord_conv else 1
+        layers: list[nn.Module] = []
+        for out_ch, k, s in zip(config.conv_channels, config.conv_kernels, config.conv_strides, strict=True):
+            layers += [nn.Conv2d(in_ch, out_ch, k, stride=s), nn.ReLU()]
+            in_ch = out_ch
+        self.conv = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            n_flat = self.conv(torch.zeros(1, 3 if config.coord_conv else 1, h, w)).shape[1]
+        self.depth_fc = nn.Sequential(nn.Linear(n_flat, config.depth_latent_dim), nn.ReLU())
+        # x/y coordinate channels in [-1, 1] (not saved: derived from depth_size)
+        ys = torch.linspace(-1.0, 1.0, h).view(h, 1).expand(h, w)
+        xs = torch.linspace(-1.0, 1.0, w).view(1, w).expand(h, w)
+        self.register_buffer("coords", torch.stack([xs, ys]).unsqueeze(0), persistent=False)
+
+        self.text_encoder = ActionLanguageEncoder(
+            len(config.vocab), config.max_language_tokens, config.word_embedding_dim, config.language_dim
+        )
+        self.g_mlp = nn.Sequential(
+            nn.Linear(config.language_dim + 1, config.g_hidden_dim),
+            nn.ReLU(),
+            nn.Linear(config.g_hidden_dim, config.g_hidden_dim),
+            nn.ReLU(),
+        )
+        fcs: list[nn.Module] = []
+        in_dim = config.depth_latent_dim + config.g_hidden_dim
+        for _ in range(config.num_fc_layers):
+            fcs += [nn.Linear(in_dim, config.hidden_dim), nn.ReLU()]
+            in_dim = config.hidden_dim
+        self.fc = nn.Sequential(*fcs)
+        # One categorical head per coordinate, stored as one Linear whose output rows are the heads
+        # side by side (identical to separate Linears; it is also the layout SB3's MultiCategorical
+        # distribution splits).
+        self.action_head = nn.Linear(config.hidden_dim, sum(config.action_nvec))
+        self.value_head = nn.Linear(config.hidden_dim, 1)
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        # PPO convention (orthogonal, gain sqrt(2); policy head 0.01 so the initial policy is near
+        # uniform; value head 1), also used for BC so both start from the same distribution.
+        for m in self.modules():
+            if isinstance(m, (nn.Linear, nn.Conv2d)):
+                nn.init.orthogonal_(m.weight, gain=float(np.sqrt(2)))
+                nn.init.zeros_(m.bias)
+        nn.init.orthogonal_(self.action_head.weight, gain=0.01)
+        nn.init.orthogonal_(self.value_head.weight, gain=1.0)
+
+    def normalize_depth(self, depth_m: Tensor) -> Tensor:
+        """(B, 1, H, W) metres -> (B, 1, h, w) height above the dominant surface / depth_scale_m.
+
+        The per-image median depth is the table (it fills most of a tabletop view), so the input
+        is invariant to the camera-height noise of the domain randomisation. Clamped to [-10, 10]
+        so missing returns (depth 0) or the arm close to the camera do not dominate.
+        """
+        d = downsample_depth(depth_m, self.config.depth_size)
+        ref = d.flatten(1).median(dim=1).values.view(-1, 1, 1, 1)
+        return ((ref - d) / self.config.depth_scale_m).clamp(-10.0, 10.0)
+
+    def encode(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor) -> Tensor:
+        """Returns the trunk latent (B, hidden_dim) shared by the action and value heads."""
+        x = self.normalize_depth(depth_m)
+        if self.config.coord_conv:
+            x = torch.cat([x, self.coords.expand(x.shape[0], -1, -1, -1)], dim=1)
+        depth_latent = self.depth_fc(self.conv(x))
+        if not self.config.use_tactile:
+            tactile = torch.zeros_like(tactile)
+        g = torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1)  # g_t = (L_e, T)
+        return self.fc(torch.cat([depth_latent, self.g_mlp(g)], dim=1))
+
+    def forward(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor) -> ErraFineOutput:
+        latent = self.encode(depth_m, token_ids, tactile)
+        return ErraFineOutput(logits=self.action_head(latent), value=self.value_head(latent))
+
+    def split_logits(self, logits: Tensor) -> tuple[Tensor, ...]:
+        """(B, sum(nvec)) -> one (B, n_i) tensor per coordinate (x, y, z, yaw, close)."""
+        return torch.split(logits, list(self.config.action_nvec), dim=1)
+
+
+class ErraFinePolicy(PreTrainedPolicy):
+    """LeRobot policy around :class:`ErraFineNetwork` (BC through lerobot-train, inference, PPO weights)."""
+
+    config_class = ErraFineConfig
+    name = "erra_fine"
+
+    def __init__(self, config: ErraFineConfig, dataset_stats=None, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.tokenizer = ActionLanguageTokenizer(
+            config.vocab, config.max_language_tokens, strict=config.strict_language
+        )
+        self.model = ErraFineNetwork(config)
+
+    # LeRobot API
+    def get_optim_params(self):
+        return self.parameters()
+
+    def reset(self) -> None:
+        """Stateless: one decision per call."""
+
+    def _batch_inputs(self, batch: dict) -> tuple[Tensor, Tensor, Tensor]:
+        if DEPTH_KEY not in batch:
+            raise ValueError(f"batch needs {DEPTH_KEY!r} (B, 1, H, W) metres; got keys {sorted(batch)}")
+        if ACTION_LANGUAGE_KEY not in batch:
+            raise ValueError(f"batch needs {ACTION_LANGUAGE_KEY!r} (list[str]); got keys {sorted(batch)}")
+        device = self.model.action_head.weight.device
+        depth = check_depth(batch[DEPTH_KEY], self.config)
+        texts = batch[ACTION_LANGUAGE_KEY]
+        texts = [texts] if isinstance(texts, str) else list(texts)
+        if len(texts) != depth.shape[0]:
+            raise ValueError(f"{len(texts)} action-language strings for a depth batch of {depth.shape[0]}")
+        if OBS_STATE in batch:
+            tactile = check_tactile(batch[OBS_STATE], depth.shape[0])
+        elif not self.config.use_tactile:
+            tactile = torch.zeros(depth.shape[0], 1)
+        else:
+            raise ValueError(f"batch needs {OBS_STATE!r} (B, 1) tactile bit (use_tactile=True)")
+        return depth.to(device), self.tokenizer(texts).to(device), tactile.to(device)
+
+    def forward(self, batch: dict) -> tuple[Tensor, dict]:
+        """BC loss: mean over coordinates of the cross-entropy on the oracle's bins ``batch["action"]``."""
+        depth, ids, tactile = self._batch_inputs(batch)
+        target = batch[ACTION]
+        if target.ndim == 3:  # (B, 1, 5) when an action horizon of 1 is requested
+            target = target[:, 0]
+        target = self._check_action_bins(target)
+        logits = self.model.split_logits(self.model(depth, ids, tactile).logits)
+        losses = [F.cross_entropy(lg, target[:, i]) for i, lg in enumerate(logits)]
+        loss = torch.stack(losses).mean()
+        with torch.no_grad():
+            correct = torch.stack([lg.argmax(1) == target[:, i] for i, lg in enumerate(logits)], dim=1)
+        info = {f"loss_{n}": float(v) for n, v in zip(ACTION_NAMES, losses, strict=True)}
+        info |= {f"acc_{n}": float(c) for n, c in zip(ACTION_NAMES, correct.float().mean(0), strict=True)}
+        info["acc_all"] = float(correct.all(1).float().mean())
+        return loss, info
+
+    def _check_action_bins(self, action: Tensor) -> Tensor:
+        nvec = torch.tensor(self.config.action_nvec, device=action.device)
+        if action.ndim != 2 or action.shape[1] != len(self.config.action_nvec):
+            raise ValueError(
+                f"action must be (B, {len(self.config.action_nvec)}) bins, got {tuple(action.shape)}"
+            )
+        if not torch.isfinite(action).all() or not torch.equal(action, action.round()):
+            raise ValueError("action bins must be finite integers")
+        if (action < 0).any() or (action >= nvec).any():
+            raise ValueError(f"action bins out of range [0, nvec) with nvec={self.config.action_nvec}")
+        return action.long()
+
+    def _decide(self, depth: Tensor, ids: Tensor, tactile: Tensor, deterministic: bool) -> Tensor:
+        logits = self.model.split_logits(self.model(depth, ids, tactile).logits)
+        if deterministic:
+            cols = [lg.argmax(dim=1) for lg in logits]
+        else:
+            cols = [torch.distributions.Categorical(logits=lg).sample() for lg in logits]
+        return torch.stack(cols, dim=1)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict, **kwargs) -> Tensor:
+        return self.select_action(batch, **kwargs).unsqueeze(1)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict, deterministic: bool = True, **kwargs) -> Tensor:
+        """A LeRobot batch -> (B, 5) float32 bins (x, y, z, yaw, close), the dataset's ``action`` layout."""
+        return self._decide(*self._batch_inputs(batch), deterministic=deterministic).float()
+
+    @torch.no_grad()
+    def act(self, depth, action_language: list[str] | str, tactile, deterministic: bool = True) -> np.ndarray:
+        """The agent-loop entry point.
+
+        Args:
+            depth: (B, H, W) float32 metres (numpy or torch); (B, 1, H, W) is accepted too.
+            action_language: B action-language steps (a single ``str`` for B = 1).
+            tactile: (B,) 0/1.
+            deterministic: argmax per coordinate (True) or a sample from the policy.
+
+        Returns:
+            (B, 5) int64 bins (x, y, z, yaw, close), valid for ``ErraSkill-v0``'s action space.
+
+        Raises:
+            ValueError: wrong depth shape, NaN, text not in the action-language grammar, "Done",
+                or mismatched batch sizes.
+        """
+        batch = {DEPTH_KEY: depth, ACTION_LANGUAGE_KEY: action_language, OBS_STATE: tactile}
+        return self._decide(*self._batch_inputs(batch), deterministic=deterministic).cpu().numpy()

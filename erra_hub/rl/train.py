@@ -1,0 +1,355 @@
+"""PPO training of ``erra_fine`` with Stable-Baselines3 (paper III-B), checkpoints in LeRobot's layout.
+
+```
+OUT/
+  checkpoints/<step>/pretrained_model/   config.json, model.safetensors, policy_{pre,post}processor*,
+                                         ppo_config.json (this run's FinePPOConfig)
+  checkpoints/<step>/training_state/     training_step.json, optimizer_*, rng_state.safetensors, ppo_state.json
+  checkpoints/last -> <step>
+  logs/                                  TensorBoard events + progress.csv: SB3 scalars (rollout/success_rate,
+                                         success/<skill>, time/env_steps_per_s, train/*), one row per PPO iteration
+```
+``<step>`` counts environment steps. ``ErraFinePolicy.from_pretrained(OUT/checkpoints/last/pretrained_model)``
+loads the result; ``--resume`` continues from ``checkpoints/last``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import re
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.common.train_utils import (
+    get_step_checkpoint_dir,
+    load_training_state,
+    save_training_state,
+    update_last_checkpoint,
+)
+from lerobot.configs import PreTrainedConfig
+from lerobot.utils.constants import (
+    CHECKPOINTS_DIR,
+    LAST_CHECKPOINT_LINK,
+    PRETRAINED_MODEL_DIR,
+    TRAINING_STATE_DIR,
+)
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
+from tqdm import tqdm
+
+from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+from erra_hub.policies.erra_fine.processor_erra_fine import make_erra_fine_pre_post_processors
+from erra_hub.rl.sb3_policy import ErraFineActorCriticPolicy
+from erra_hub.rl.vec_obs import VecErraFineObservation
+from erra_hub.rl.wrappers import INFO_ACTION_LANGUAGE, make_skill_env
+
+logger = logging.getLogger(__name__)
+
+PPO_CONFIG_NAME = "ppo_config.json"
+PPO_STATE_NAME = "ppo_state.json"
+# Fields that may change when resuming (bookkeeping, not the optimisation problem).
+RESUME_MUTABLE = (
+    "total_steps",
+    "save_freq",
+    "progress",
+    "log_interval",
+    "resume",
+    "vec_env",
+    "torch_threads",
+)
+
+
+@dataclass
+class FinePPOConfig:
+    """``erra-train-fine`` options. Defaults follow the paper (Adam, lr 1e-4, 32 environments)."""
+
+    output_dir: str = "outputs/erra_fine_ppo"
+    # Environments
+    envs: int = 32
+    env_id: str = "erra_hub/ErraSkill-v0"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # passed to gym.make (JSON on the CLI)
+    vec_env: str = "subproc"  # "subproc" (one process per env) or "dummy" (in-process, for tests)
+    seed: int = 0
+    # Budget and optimiser
+    total_steps: int = 1_000_000  # environment steps (primitives), summed over envs
+    lr: float = 1e-4
+    # PPO (SB3 names). An episode is one skill of 2-3 primitives, so short rollouts suffice.
+    n_steps: int = 16  # per env per rollout: 512 transitions per update with 32 envs
+    batch_size: int = 128
+    n_epochs: int = 8  # paper: the policy is refreshed "every eight epochs"
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    # Policy
+    init: str | None = None  # an erra_fine checkpoint (path or repo id), e.g. the BC warm start
+    use_tactile: bool = True  # False: the "w/o touch" ablation (from scratch only)
+    device: str = "cpu"
+    torch_threads: int = 1
+    # Checkpoints and logs
+    save_freq: int = 50_000  # environment steps between checkpoints (the last one is always saved)
+    log_interval: int = 1  # PPO iterations between log rows
+    progress: bool = True
+    resume: bool = False
+
+    def __post_init__(self) -> None:
+        for name in (
+            "envs",
+            "total_steps",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "torch_threads",
+            "log_interval",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.vec_env not in ("subproc", "dummy"):
+            raise ValueError(f"vec_env must be 'subproc' or 'dummy', got {self.vec_env!r}")
+        if not isinstance(self.env_kwargs, dict):
+            raise ValueError(f"env_kwargs must be a dict, got {self.env_kwargs!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class FinePPOResult:
+    """What :func:`train` returns."""
+
+    policy: ErraFinePolicy  # shares its weights with the trained SB3 policy
+    checkpoint_dir: Path  # OUT/checkpoints/<step>
+    num_timesteps: int
+    seconds: float
+    env_steps_per_s: float
+    success_rate: float | None  # over the last 100 episodes
+
+
+def _skill_tag(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+
+
+class ErraFineCallback(BaseCallback):
+    """Progress bar (env-steps/s, success rate), per-skill success scalars and periodic checkpoints."""
+
+    def __init__(self, run: FinePPORun):
+        super().__init__()
+        self.run = run
+        self.successes: deque[float] = deque(maxlen=100)
+        self.per_skill: dict[str, deque[float]] = {}
+        self.bar: tqdm | None = None
+        self._t0 = 0.0
+        self._steps0 = 0
+        self._next_save = 0
+
+    def _on_training_start(self) -> None:
+        self._t0, self._steps0 = time.perf_counter(), self.num_timesteps
+        cfg = self.run.cfg
+        self._next_save = (
+            (self.num_timesteps // cfg.save_freq + 1) * cfg.save_freq if cfg.save_freq > 0 else -1
+        )
+        if cfg.progress:
+            self.bar = tqdm(
+                total=cfg.total_steps, initial=self.num_timesteps, unit="step", dynamic_ncols=True
+            )
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
+            if done and "is_success" in info:
+                ok = float(bool(info["is_success"]))
+                self.successes.append(ok)
+                text = info.get(INFO_ACTION_LANGUAGE)
+                if text is not None:
+                    self.per_skill.setdefault(text, deque(maxlen=100)).append(ok)
+        if self.bar is not None:
+            self.bar.update(self.training_env.num_envs)
+            if self.n_calls % 8 == 0:
+                self.bar.set_postfix(
+                    steps_per_s=f"{self.steps_per_s():.1f}",
+                    success=f"{np.mean(self.successes):.2f}" if self.successes else "-",
+                    refresh=False,
+                )
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.logger.record("time/env_steps_per_s", self.steps_per_s())
+        for text, values in self.per_skill.items():
+            self.logger.record(f"success/{_skill_tag(text)}", float(np.mean(values)))
+
+    def _on_rollout_start(self) -> None:
+        # Called after the previous PPO update, so the weights match num_timesteps.
+        if self._next_save > 0 and self.num_timesteps >= self._next_save:
+            self.run.save_checkpoint()
+            self._next_save = (self.num_timesteps // self.run.cfg.save_freq + 1) * self.run.cfg.save_freq
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+    def steps_per_s(self) -> float:
+        return (self.num_timesteps - self._steps0) / max(time.perf_counter() - self._t0, 1e-9)
+
+    def success_rate(self) -> float | None:
+        return float(np.mean(self.successes)) if self.successes else None
+
+
+def _load_policy_config(path: str, device: str) -> ErraFineConfig:
+    cfg = PreTrainedConfig.from_pretrained(path)
+    if not isinstance(cfg, ErraFineConfig):
+        raise ValueError(f"{path} holds a {cfg.type!r} policy, not erra_fine")
+    cfg.device = device
+    return cfg
+
+
+def _check_resume(saved: dict[str, Any], cfg: FinePPOConfig, ckpt: Path) -> None:
+    current = cfg.to_dict()
+    diffs = {
+        k: (saved.get(k), current.get(k))
+        for k in sorted(set(saved) | set(current))
+        if k not in RESUME_MUTABLE and saved.get(k) != current.get(k)
+    }
+    if diffs:
+        lines = ", ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in diffs.items())
+        raise ValueError(f"cannot resume from {ckpt}: it was trained with another config ({lines})")
+
+
+class FinePPORun:
+    """One PPO run: builds the policy, the vector env and SB3's PPO; saves and resumes checkpoints."""
+
+    def __init__(self, cfg: FinePPOConfig):
+        self.cfg = cfg
+        self.out = Path(cfg.output_dir)
+        self.resume_from: Path | None = None
+        ckpt_root = self.out / CHECKPOINTS_DIR
+        if cfg.resume:
+            last = ckpt_root / LAST_CHECKPOINT_LINK
+            if not last.exists():
+                raise ValueError(f"--resume: no checkpoint at {last}")
+            self.resume_from = last.resolve()
+            saved = json.loads((self.resume_from / PRETRAINED_MODEL_DIR / PPO_CONFIG_NAME).read_text())
+            _check_resume(saved, cfg, self.resume_from)
+        elif ckpt_root.exists() and any(ckpt_root.iterdir()):
+            raise FileExistsError(
+                f"{ckpt_root} already has checkpoints: pass --resume or another --output-dir"
+            )
+
+        self.policy = self._make_policy()
+        self.venv = self._make_venv()
+        self.model = PPO(
+            ErraFineActorCriticPolicy,
+            self.venv,
+            learning_rate=cfg.lr,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            ent_coef=cfg.ent_coef,
+            vf_coef=cfg.vf_coef,
+            max_grad_norm=cfg.max_grad_norm,
+            policy_kwargs={"network": self.policy.model},
+            seed=cfg.seed,
+            device=cfg.device,
+            verbose=0,
+        )
+        assert self.model.policy.network is self.policy.model  # one network, shared
+        self.model.set_logger(configure(str(self.out / "logs"), ["csv", "tensorboard"]))
+        if self.resume_from is not None:
+            self._load_training_state(self.resume_from)
+        self.preprocessor, self.postprocessor = make_erra_fine_pre_post_processors(self.policy.config)
+        self.last_checkpoint: Path | None = self.resume_from
+
+    def _make_policy(self) -> ErraFinePolicy:
+        cfg = self.cfg
+        if self.resume_from is not None:
+            path = str(self.resume_from / PRETRAINED_MODEL_DIR)
+            return ErraFinePolicy.from_pretrained(path, config=_load_policy_config(path, cfg.device)).train()
+        if cfg.init:
+            pcfg = _load_policy_config(cfg.init, cfg.device)
+            if pcfg.use_tactile != cfg.use_tactile:
+                raise ValueError(
+                    f"--init {cfg.init} has use_tactile={pcfg.use_tactile}, run asks {cfg.use_tactile}"
+                )
+            logger.info("PPO starts from %s", cfg.init)
+            return ErraFinePolicy.from_pretrained(cfg.init, config=pcfg).train()
+        return ErraFinePolicy(ErraFineConfig(device=cfg.device, use_tactile=cfg.use_tactile)).train()
+
+    def _make_venv(self) -> VecEnv:
+        cfg = self.cfg
+        thunks = [make_skill_env(cfg.env_id, cfg.env_kwargs) for _ in range(cfg.envs)]
+        venv = SubprocVecEnv(thunks) if cfg.vec_env == "subproc" else DummyVecEnv(thunks)
+        return VecErraFineObservation(VecMonitor(venv), self.policy.config)
+
+    def _load_training_state(self, ckpt: Path) -> None:
+        step, _, _ = load_training_state(ckpt, self.model.policy.optimizer, None)
+        state = json.loads((ckpt / TRAINING_STATE_DIR / PPO_STATE_NAME).read_text())
+        self.model.num_timesteps = step
+        self.model._n_updates = state["n_updates"]
+        logger.info("resumed from %s at step %d", ckpt, step)
+
+    def save_checkpoint(self) -> Path:
+        """Writes ``OUT/checkpoints/<num_timesteps>`` and points ``last`` at it."""
+        step = self.model.num_timesteps
+        ckpt = get_step_checkpoint_dir(self.out, self.cfg.total_steps, step)
+        pretrained = ckpt / PRETRAINED_MODEL_DIR
+        self.policy.save_pretrained(pretrained)
+        self.preprocessor.save_pretrained(pretrained)
+        self.postprocessor.save_pretrained(pretrained)
+        (pretrained / PPO_CONFIG_NAME).write_text(json.dumps(self.cfg.to_dict(), indent=2))
+        save_training_state(ckpt, step, self.model.policy.optimizer)
+        state = {"num_timesteps": step, "n_updates": self.model._n_updates}
+        (ckpt / TRAINING_STATE_DIR / PPO_STATE_NAME).write_text(json.dumps(state, indent=2))
+        update_last_checkpoint(ckpt)
+        self.last_checkpoint = ckpt
+        return ckpt
+
+    def learn(self) -> FinePPOResult:
+        torch.set_num_threads(self.cfg.torch_threads)
+        callback = ErraFineCallback(self)
+        remaining = self.cfg.total_steps - self.model.num_timesteps
+        t0 = time.perf_counter()
+        try:
+            if remaining > 0:
+                self.model.learn(
+                    remaining,
+                    callback=callback,
+                    reset_num_timesteps=False,
+                    log_interval=self.cfg.log_interval,
+                )
+            if (
+                self.last_checkpoint is None
+                or self.last_checkpoint.name
+                != get_step_checkpoint_dir(self.out, self.cfg.total_steps, self.model.num_timesteps).name
+            ):
+                self.save_checkpoint()
+        finally:
+            self.venv.close()
+        seconds = time.perf_counter() - t0
+        return FinePPOResult(
+            policy=self.policy,
+            checkpoint_dir=self.last_checkpoint,
+            num_timesteps=self.model.num_timesteps,
+            seconds=seconds,
+            env_steps_per_s=callback.steps_per_s() if remaining > 0 else 0.0,
+            success_rate=callback.success_rate(),
+        )
+
+
+def train(cfg: FinePPOConfig) -> FinePPOResult:
+    """Runs (or resumes) PPO and returns the trained policy and its last checkpoint."""
+    return FinePPORun(cfg).learn()
