@@ -1,0 +1,222 @@
+"""Franka Panda (from ``pybullet_data``) moved by IK through the 4-DoF primitives of DESIGN section 5.
+
+Grasps are physical: the two fingers are position-driven with a bounded force and whatever they hold
+stays in the hand only through contact friction. Nothing is ever attached with a constraint.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from erra_hub.tasks.actions import Z_LEVELS, TargetPose
+
+ARM_JOINTS = tuple(range(7))
+FINGER_JOINTS = (9, 10)
+TCP_LINK = 11  # panda_grasptarget: the point between the fingertip pads
+FINGER_OPEN_M = 0.04  # per finger
+FINGER_FORCE_N = 40.0
+ARM_FORCE_NM = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+HOME_JOINTS = (0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785)
+TRAVEL_Z_M = Z_LEVELS[-1]
+WAYPOINT_STEP_M = 0.012  # Cartesian spacing of IK waypoints (straight-line motion)
+STEPS_PER_WAYPOINT = 5
+YAW_STEP_PER_WAYPOINT = 0.12  # rad
+SAME_LEVEL_TOL_M = 0.004  # target z within this of the current z -> slide horizontally at that height
+
+_LOWER = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
+_UPPER = (2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973)
+_RANGES = tuple(u - lo for u, lo in zip(_UPPER, _LOWER, strict=True))
+
+
+@dataclass(frozen=True)
+class TcpPose:
+    """Tool-centre-point pose in the robot base / world frame (metres, radians)."""
+
+    position_m: np.ndarray  # (3,)
+    yaw_rad: float
+
+
+def down_orientation(yaw_rad: float) -> tuple[float, float, float, float]:
+    """Gripper pointing down; at yaw 0 the fingers close along world y, at yaw t across direction t."""
+    return p.getQuaternionFromEuler([np.pi, 0.0, yaw_rad])
+
+
+class PandaRobot:
+    """The arm and its parallel gripper in one PyBullet client."""
+
+    def __init__(self, client: int, step_fn: Callable[[int], None]):
+        self.client = client
+        self._step = step_fn
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
+        self.body = p.loadURDF(
+            "franka_panda/panda.urdf",
+            basePosition=[0, 0, 0],
+            useFixedBase=True,
+            flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
+            physicsClientId=client,
+        )
+        for finger in FINGER_JOINTS:
+            p.changeDynamics(
+                self.body,
+                finger,
+                lateralFriction=1.6,
+                spinningFriction=0.01,
+                frictionAnchor=True,
+                physicsClientId=client,
+            )
+        self._yaw = 0.0
+        self.gripper_closed = False
+        self.reset_home()
+
+    # -- state -------------------------------------------------------------------------------------
+    def reset_home(self) -> None:
+        for j, q in zip(ARM_JOINTS, HOME_JOINTS, strict=True):
+            p.resetJointState(self.body, j, q, physicsClientId=self.client)
+        for j in FINGER_JOINTS:
+            p.resetJointState(self.body, j, FINGER_OPEN_M, physicsClientId=self.client)
+        self._hold_arm(HOME_JOINTS)
+        self._command_fingers(closed=False)
+        self.gripper_closed = False
+        self._yaw = float(p.getEulerFromQuaternion(self.tcp_orientation())[2] % np.pi)
+
+    def set_tcp(self, position_m, yaw_rad: float) -> None:
+        """Teleports the arm (kinematically) to a TCP pose; only for scene set-up before physics."""
+        q = self._ik(np.asarray(position_m, float), yaw_rad)
+        for j, qj in zip(ARM_JOINTS, q, strict=True):
+            p.resetJointState(self.body, j, qj, physicsClientId=self.client)
+        self._hold_arm(q)
+        self._yaw = yaw_rad
+
+    def tcp_position(self) -> np.ndarray:
+        return np.array(p.getLinkState(self.body, TCP_LINK, physicsClientId=self.client)[4])
+
+    def tcp_orientation(self):
+        return p.getLinkState(self.body, TCP_LINK, physicsClientId=self.client)[5]
+
+    def tcp_pose(self) -> TcpPose:
+        return TcpPose(self.tcp_position(), self._yaw)
+
+    def finger_opening_m(self) -> float:
+        return float(sum(p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in FINGER_JOINTS))
+
+    def finger_contacts(self, finger: int) -> set[int]:
+        """Bodies (other than the robot) touching one finger link."""
+        pts = p.getContactPoints(bodyA=self.body, linkIndexA=finger, physicsClientId=self.client)
+        return {pt[2] for pt in pts if pt[2] != self.body}
+
+    def bodies_between_fingers(self) -> set[int]:
+        """Bodies in contact with both fingers (the tactile sensor's definition)."""
+        left, right = (self.finger_contacts(f) for f in FINGER_JOINTS)
+        return left & right
+
+    # -- control -----------------------------------------------------------------------------------
+    def _ik(self, position_m: np.ndarray, yaw_rad: float) -> list[float]:
+        rest = [p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in ARM_JOINTS]
+        q = p.calculateInverseKinematics(
+            self.body,
+            TCP_LINK,
+            position_m.tolist(),
+            down_orientation(yaw_rad),
+            lowerLimits=_LOWER,
+            upperLimits=_UPPER,
+            jointRanges=_RANGES,
+            restPoses=rest,
+            maxNumIterations=60,
+            residualThreshold=1e-5,
+            physicsClientId=self.client,
+        )
+        return list(q[:7])
+
+    def _hold_arm(self, q) -> None:
+        p.setJointMotorControlArray(
+            self.body,
+            ARM_JOINTS,
+            p.POSITION_CONTROL,
+            targetPositions=list(q),
+            forces=ARM_FORCE_NM,
+            positionGains=[0.2] * 7,
+            physicsClientId=self.client,
+        )
+
+    def _command_fingers(self, closed: bool) -> None:
+        target = 0.0 if closed else FINGER_OPEN_M
+        for j in FINGER_JOINTS:
+            p.setJointMotorControl2(
+                self.body,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=target,
+                force=FINGER_FORCE_N,
+                maxVelocity=0.2,
+                physicsClientId=self.client,
+            )
+
+    def move_linear(
+        self, target_m: np.ndarray, yaw_rad: float, on_waypoint: Callable[[], bool] | None = None
+    ) -> None:
+        """Straight-line TCP motion (with yaw interpolation) through IK waypoints.
+
+        ``on_waypoint`` is called after every waypoint; returning True stops the motion early.
+        """
+        start = self.tcp_position()
+        # Aim from the last commanded pose (not the measured one) so small tracking errors do not add up.
+        dist = float(np.linalg.norm(target_m - start))
+        dyaw = yaw_rad - self._yaw
+        n = max(1, int(np.ceil(max(dist / WAYPOINT_STEP_M, abs(dyaw) / YAW_STEP_PER_WAYPOINT))))
+        for i in range(1, n + 1):
+            frac = i / n
+            pos = start + (target_m - start) * frac
+            q = self._ik(pos, self._yaw + dyaw * frac)
+            self._hold_arm(q)
+            self._step(STEPS_PER_WAYPOINT)
+            if on_waypoint is not None and on_waypoint():
+                self._yaw = self._yaw + dyaw * frac
+                return
+        self._yaw = yaw_rad
+        # Settle on the final pose.
+        q = self._ik(target_m, yaw_rad)
+        self._hold_arm(q)
+        for _ in range(12):
+            self._step(5)
+            if np.linalg.norm(self.tcp_position() - target_m) < 1.5e-3:
+                break
+
+    def set_gripper(self, closed: bool) -> None:
+        if closed == self.gripper_closed:
+            self._step(10)
+            return
+        self._command_fingers(closed)
+        self._step(60 if closed else 40)
+        self.gripper_closed = closed
+
+    def execute(
+        self,
+        target: TargetPose,
+        on_waypoint: Callable[[], bool] | None = None,
+        hand_empty: Callable[[], bool] = lambda: True,
+    ) -> None:
+        """Runs one primitive: (rise,) move in x/y, turn, (open,) descend, then close or open.
+
+        If the target height equals the current one (within 4 mm) the TCP slides straight there at
+        that height (pulling a drawer handle, pushing a drawer front); otherwise it rises to the
+        travel height, moves above the target, turns and descends; a closing approach with an empty,
+        closed hand opens the fingers above the target first (so a grasp never lands on closed fingers).
+        """
+        cur = self.tcp_position()
+        goal = np.array([target.x_m, target.y_m, target.z_m])
+        if abs(cur[2] - target.z_m) <= SAME_LEVEL_TOL_M:
+            self.move_linear(goal, target.yaw_rad, on_waypoint)
+        else:
+            travel = max(TRAVEL_Z_M, float(cur[2]))
+            if cur[2] < travel - 1e-3:
+                self.move_linear(np.array([cur[0], cur[1], travel]), self._yaw, on_waypoint)
+            self.move_linear(np.array([target.x_m, target.y_m, travel]), target.yaw_rad, on_waypoint)
+            if target.close and self.gripper_closed and hand_empty():
+                self.set_gripper(False)  # a closing approach starts with open fingers
+            self.move_linear(goal, target.yaw_rad, on_waypoint)
+        self.set_gripper(target.close)

@@ -1,0 +1,261 @@
+"""Scripted motor skills: for an action-language step, the discrete actions that perform it.
+
+The skills go through exactly the action interface the learned fine policy uses (five bins per
+primitive, ``World.execute``), so "oracle skills" and "learned skills" differ only in who picks the
+bins. Targets are read from the simulator state (privileged information a learned policy lacks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from erra_hub.sim.objects import CUTTABLE, HALF, HANDLE, KNIFE, KNIFE_BLADE_LINK, ROUND, TRASH
+from erra_hub.sim.world import World
+from erra_hub.tasks.actions import TRAVEL_Z_INDEX, YAW_STEP_RAD, Z_LEVELS, pose_to_action
+from erra_hub.tasks.language import KNIFE as KNIFE_NAME
+from erra_hub.tasks.language import Skill, Step, parse_step
+
+OPEN_DRAWER_MIN_M = 0.10  # "open": the tray is pulled out at least this far
+CLOSED_DRAWER_MAX_M = 0.012  # "closed"
+HANDLE_Z_M = 0.06
+PUSH_STANDOFF_M = 0.045
+
+
+@dataclass
+class SkillContext:
+    """A step being executed, with the object it acts on (fixed when the step starts)."""
+
+    step: Step
+    target: str | None  # object key (grasp/place/cut), or None (drawer skills, Done)
+    start_opening_m: float = 0.0
+
+
+def _on_table(world: World, role: str) -> list[str]:
+    return [k for k, o in world.objects.items() if o.role == role and world.on_table(k)]
+
+
+def _closest_to_robot(world: World, keys: list[str]) -> str | None:
+    if not keys:
+        return None
+    return min(keys, key=lambda k: (float(np.linalg.norm(world.position(k)[:2])), k))
+
+
+def _named(world: World, name: str) -> str | None:
+    roles = (KNIFE,) if name == KNIFE_NAME else ("drawer_item", CUTTABLE)
+    keys = [k for k, o in world.objects.items() if o.name == name and o.role in roles]
+    on_table = [k for k in keys if world.on_table(k)]
+    return _closest_to_robot(world, on_table or keys)
+
+
+def resolve_target(world: World, step: Step) -> str | None:
+    """The object a step refers to, in the current state (None if there is none)."""
+    held = world.held_key()
+    s = step.skill
+    if s == Skill.GRASP_OBJECT:
+        return _closest_to_robot(world, _on_table(world, TRASH))
+    if s == Skill.GRASP_ROUND:
+        return _closest_to_robot(world, _on_table(world, ROUND))
+    if s == Skill.GRASP_NAMED:
+        return _named(world, step.obj)
+    if s in (Skill.PLACE_BIN, Skill.PLACE_BOX, Skill.PLACE_DRAWER):
+        return held
+    if s == Skill.CUT:
+        keys = [k for k, o in world.objects.items() if o.name == step.obj and o.role == CUTTABLE]
+        return _closest_to_robot(world, keys)
+    return None
+
+
+def start_skill(world: World, text: str) -> SkillContext:
+    step = parse_step(text)
+    return SkillContext(step, resolve_target(world, step), world.drawer_opening_m())
+
+
+# ------------------------------------------------------------------------------------------------
+# Success predicate of each skill (one definition, used by ErraSkill-v0 rewards and the oracle)
+# ------------------------------------------------------------------------------------------------
+def skill_succeeded(world: World, ctx: SkillContext) -> bool:
+    s, t = ctx.step.skill, ctx.target
+    if s == Skill.DONE:
+        return True
+    if s in (Skill.GRASP_OBJECT, Skill.GRASP_ROUND, Skill.GRASP_NAMED):
+        return t is not None and world.held_key() == t and world.is_lifted(t)
+    if s == Skill.PLACE_BIN:
+        return t is not None and world.in_fixture(t, "bin") and world.held_key() != t
+    if s == Skill.PLACE_BOX:
+        return t is not None and world.in_fixture(t, "box") and world.held_key() != t
+    if s == Skill.PLACE_DRAWER:
+        return t is not None and world.in_drawer(t) and world.held_key() != t
+    if s == Skill.OPEN_DRAWER:
+        return world.drawer is not None and world.drawer_opening_m() >= OPEN_DRAWER_MIN_M
+    if s == Skill.CLOSE_DRAWER:
+        return world.drawer is not None and world.drawer_opening_m() <= CLOSED_DRAWER_MAX_M
+    if s == Skill.CUT:
+        return t is not None and bool(world.halves_of(t))
+    raise AssertionError(s)
+
+
+def target_point(world: World, ctx: SkillContext) -> np.ndarray | None:
+    """Where the skill's first primitive should bring the TCP (for the auxiliary distance reward)."""
+    acts = oracle_action(world, ctx, 0)
+    if acts is None:
+        return None
+    from erra_hub.tasks.actions import action_to_pose
+
+    pose = action_to_pose(acts)
+    return np.array([pose.x_m, pose.y_m, pose.z_m])
+
+
+# ------------------------------------------------------------------------------------------------
+# The scripted skills
+# ------------------------------------------------------------------------------------------------
+def _grasp_height(world: World, key: str) -> float:
+    lo, hi = world.aabb(key)
+    h = hi[2] - max(lo[2], 0.0)
+    z = h / 2 if h < 0.05 else max(h / 2, h - 0.045)
+    return float(hi[2] - h + z)
+
+
+def _level_at_least(z_m: float) -> int:
+    for i, z in enumerate(Z_LEVELS):
+        if z >= z_m - 1e-4:
+            return i
+    return TRAVEL_Z_INDEX
+
+
+def _level_at_most(z_m: float) -> int:
+    best = 0
+    for i, z in enumerate(Z_LEVELS):
+        if z <= z_m + 1e-4:
+            best = i
+    return best
+
+
+def _grasp_yaw(world: World, key: str) -> float:
+    obj = world.objects[key]
+    if obj.name in ("cosmetic", "can", "bottle", "ball", "orange", "apple"):
+        return 0.0  # rotationally symmetric about z
+    return world.yaw(key)
+
+
+def _hang_m(world: World, key: str) -> float:
+    """How far the held object reaches below the TCP."""
+    lo, _ = world.aabb(key)
+    return float(world.robot.tcp_position()[2] - lo[2])
+
+
+def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
+    """The k-th primitive of the scripted skill, from the current state (None: nothing to do)."""
+    s = ctx.step.skill
+    tcp = world.robot.tcp_position()
+    yaw_now = world.robot.tcp_pose().yaw_rad
+    if s == Skill.DONE:
+        return None
+    if s in (Skill.GRASP_OBJECT, Skill.GRASP_ROUND, Skill.GRASP_NAMED):
+        if ctx.target is None:
+            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
+        pos = world.position(ctx.target)
+        if world.objects[ctx.target].role == KNIFE:
+            yaw = world.yaw(ctx.target)
+        else:
+            yaw = _grasp_yaw(world, ctx.target)
+        if k == 0:
+            z = _level_at_most(_grasp_height(world, ctx.target))
+            return _with_z(pose_to_action(pos[0], pos[1], 0.0, yaw, True), z)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
+    if s in (Skill.PLACE_BIN, Skill.PLACE_BOX, Skill.PLACE_DRAWER):
+        if k == 0:
+            if s == Skill.PLACE_DRAWER:
+                if world.drawer is None:
+                    return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
+                lo, hi = world.drawer.tray_inner_bounds(world.client)
+                center = (lo + hi) / 2
+                rim = lo[2] + 0.06
+            else:
+                fx = world.fixtures.get("bin" if s == Skill.PLACE_BIN else "box")
+                if fx is None:
+                    return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
+                center = fx.center_m
+                rim = fx.center_m[2] + 2 * fx.inner_half_m[2]
+            hang = _hang_m(world, ctx.target) if ctx.target is not None else 0.05
+            z = _level_at_least(rim + 0.012 + hang)
+            return _with_z(pose_to_action(center[0], center[1], 0.0, yaw_now, False), z)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
+    if s == Skill.OPEN_DRAWER:
+        if world.drawer is None:
+            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
+        hx, hy = world.drawer.handle_xy(world.client)
+        z = _level_at_most(HANDLE_Z_M)
+        if k == 0:
+            return _with_z(pose_to_action(hx, hy, 0.0, 0.0, True), z)
+        if k == 1:
+            closed_x = world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2
+            return _with_z(pose_to_action(closed_x - 0.145, hy, 0.0, 0.0, False), z)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], 0.0, False)
+    if s == Skill.CLOSE_DRAWER:
+        if world.drawer is None:
+            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
+        hx, hy = world.drawer.handle_xy(world.client)
+        z = _level_at_most(HANDLE_Z_M)
+        if k == 0:
+            return _with_z(pose_to_action(hx - PUSH_STANDOFF_M, hy, 0.0, 0.0, True), z)
+        if k == 1:
+            closed_x = world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2
+            return _with_z(pose_to_action(closed_x - PUSH_STANDOFF_M + 0.02, hy, 0.0, 0.0, True), z)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], 0.0, True)
+    if s == Skill.CUT:
+        held = world.held_key()
+        if k == 0 and ctx.target is not None and held is not None and world.objects[held].role == KNIFE:
+            return _cut_action(world, held, ctx.target)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
+    raise AssertionError(s)
+
+
+def _with_z(action: np.ndarray, z_index: int) -> np.ndarray:
+    action = action.copy()
+    action[2] = z_index
+    return action
+
+
+def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
+    """Brings the held knife's blade centre above the target, across its long axis, then down."""
+    import pybullet as p
+
+    tcp = world.robot.tcp_position()
+    yaw_now = world.robot.tcp_pose().yaw_rad
+    blade_pos = np.array(p.getLinkState(world.objects[knife].body, KNIFE_BLADE_LINK, physicsClientId=world.client)[4])
+    offset = blade_pos[:2] - tcp[:2]
+    knife_dir = world.yaw(knife)
+    obj = world.objects[target]
+    if obj.role == HALF:
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
+    # Blade plane across the object's long axis: knife direction = object yaw + 90 deg (mod 180).
+    desired_knife_dir = world.yaw(target) + np.pi / 2 if obj.name in ("banana", "eggplant") else knife_dir
+    turn = float(np.angle(np.exp(1j * (desired_knife_dir - knife_dir) * 2)) / 2)  # in (-90, 90] deg
+    yaw_bin = int(pose_to_action(0.5, 0.0, 0.0, yaw_now + turn, True)[3])
+    actual_turn = yaw_bin * YAW_STEP_RAD - yaw_now  # the arm turns exactly this much (see robot.move_linear)
+    c, s_ = np.cos(actual_turn), np.sin(actual_turn)
+    rot_offset = np.array([c * offset[0] - s_ * offset[1], s_ * offset[0] + c * offset[1]])
+    goal = world.position(target)[:2] - rot_offset
+    lo, _ = world.aabb(knife)
+    blade_below_tcp = float(tcp[2] - lo[2])
+    z = _level_at_least(0.006 + blade_below_tcp)
+    action = _with_z(pose_to_action(goal[0], goal[1], 0.0, 0.0, True), z)
+    action[3] = yaw_bin
+    return action
+
+
+def run_skill(world: World, text: str, max_primitives: int | None = None) -> tuple[SkillContext, list]:
+    """Executes a whole step with the scripted skill; returns the context and the primitive results."""
+    ctx = start_skill(world, text)
+    results = []
+    n = ctx.step.length if max_primitives is None else max_primitives
+    for k in range(n):
+        a = oracle_action(world, ctx, k)
+        if a is None:
+            break
+        results.append((a, world.execute(a)))
+        if results[-1][1].broken:
+            break
+    return ctx, results
