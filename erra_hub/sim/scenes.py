@@ -27,7 +27,11 @@ from erra_hub.tasks.language import CUTTABLES, DRAWER_ITEMS, NON_ROUND_DISTRACTO
 SCENES = ("L1", "L2", "L3", "L4", "H1", "H2", "H3")
 SCALE_RANGE = (0.85, 1.15)
 CLEARANCE_M = 0.045  # free space between object outlines, so open fingers fit between them
-BIN_SIZE = (0.18, 0.18, 0.10)
+BIN_SIZE = (0.22, 0.22, 0.11)
+FIXTURE_MARGIN_M = 0.02  # object outline to fixture footprint
+HAND_HALF_LENGTH_M = 0.11  # the Panda hand reaches this far from the TCP along the finger axis
+HAND_MARGIN_M = 0.035  # hand axis to fixture footprint (half the hand's thickness plus slack)
+SYMMETRIC = ("cosmetic", "can", "bottle", "ball", "orange", "apple")
 BOX_SIZE = (0.18, 0.22, 0.07)
 YAW_CHOICES = np.arange(8) * np.pi / 8
 
@@ -72,17 +76,37 @@ class _Placer:
         areas = np.array([(r[1] - r[0]) * (r[3] - r[2]) for r in regions])
         self.p = areas / areas.sum()
         self.placed: list[tuple[np.ndarray, np.ndarray, float]] = []  # segment ends, radius
+        self.rects: list[Rect] = []  # fixtures' footprints
 
     def reserve(self, center, half_len: float, radius: float, yaw: float = 0.0) -> None:
         d = np.array([np.cos(yaw), np.sin(yaw)]) * half_len
         c = np.asarray(center, float)
         self.placed.append((c - d, c + d, radius))
 
+    def reserve_rect(self, rect: Rect) -> None:
+        self.rects.append(rect)
+
+    @staticmethod
+    def _rect_dist(pts: np.ndarray, r: Rect) -> float:
+        dx = np.maximum(np.maximum(r[0] - pts[:, 0], pts[:, 0] - r[1]), 0.0)
+        dy = np.maximum(np.maximum(r[2] - pts[:, 1], pts[:, 1] - r[3]), 0.0)
+        return float(np.min(np.hypot(dx, dy)))
+
     @staticmethod
     def _seg_points(a, b, n=7):
         return a[None] + (b - a)[None] * np.linspace(0, 1, n)[:, None]
 
-    def sample(self, half_len: float, radius: float, yaw: float, offset_along: float = 0.0) -> np.ndarray:
+    def hand_fits(self, xy: np.ndarray, closing_dirs: list[np.ndarray]) -> bool:
+        """True if the open hand, in at least one of the given finger directions, clears the fixtures."""
+        for d in closing_dirs:
+            seg = self._seg_points(xy - d * HAND_HALF_LENGTH_M, xy + d * HAND_HALF_LENGTH_M)
+            if all(self._rect_dist(seg, r) >= HAND_MARGIN_M for r in self.rects):
+                return True
+        return False
+
+    def sample(
+        self, half_len: float, radius: float, yaw: float, offset_along: float = 0.0, symmetric: bool = False
+    ) -> np.ndarray:
         """Returns a grasp-point position; the footprint is centred ``offset_along`` from it."""
         u = np.array([np.cos(yaw), np.sin(yaw)])
         for _ in range(400):
@@ -94,11 +118,13 @@ class _Placer:
             if not ends_ok:
                 continue
             pts = self._seg_points(a, b)
-            ok = True
+            ok = all(self._rect_dist(pts, rect) >= radius + FIXTURE_MARGIN_M for rect in self.rects)
+            dirs = [np.array([0.0, 1.0]), np.array([1.0, 0.0])] if symmetric else [np.array([u[1], -u[0]])]
+            ok = ok and self.hand_fits(xy, dirs)
             for pa, pb, pr in self.placed:
                 other = self._seg_points(pa, pb)
                 dist = np.min(np.linalg.norm(pts[:, None] - other[None], axis=-1))
-                if dist < radius + pr + CLEARANCE_M:
+                if not ok or dist < radius + pr + CLEARANCE_M:
                     ok = False
                     break
             if ok:
@@ -115,7 +141,7 @@ def _place(world: World, placer: _Placer, rng, name: str, role: str) -> str:
     s = _scale(rng)
     half_len, radius = (v * s for v in _FOOTPRINT[name])
     yaw = float(rng.choice(YAW_CHOICES) + rng.uniform(-0.05, 0.05)) if half_len > 0 else float(rng.uniform(0, np.pi))
-    xy = placer.sample(half_len, radius, yaw)
+    xy = placer.sample(half_len, radius, yaw, symmetric=name in SYMMETRIC)
     return world.add_object(name, role, xy, yaw, s).key
 
 
@@ -128,24 +154,27 @@ def _place_knife(world: World, placer: _Placer, rng) -> str:
     return world.add_object("knife", KNIFE, xy, yaw, 1.0, key="knife").key
 
 
-def _add_drawer(world: World, rng, placer: _Placer, open_: bool) -> None:
+def _add_drawer(world: World, rng, placer: _Placer, open_: bool, center_y: float = 0.20) -> None:
     front_x = 0.60 + rng.uniform(-0.015, 0.015)
-    cy = 0.20 + rng.uniform(-0.015, 0.015)
+    cy = center_y + rng.uniform(-0.015, 0.015)
     world.add_drawer(front_x, cy, 0.14 if open_ else 0.0)
-    # Keep the cabinet, the pulled-out tray and the handle's sweep free of objects.
-    placer.reserve((front_x - 0.10, cy), 0.20, 0.11, yaw=0.0)
+    # The cabinet, the pulled-out tray and the handle's sweep stay free of objects.
+    rect = (front_x - 0.21, front_x + 0.18, cy - 0.105, cy + 0.105)
+    placer.reserve_rect(rect)
+    world.keepout.append(rect)
 
 
-def _add_bin(world: World, rng, placer: _Placer, name: str = "bin") -> None:
+def _add_bin(world: World, rng, placer: _Placer, name: str = "bin", center=(0.46, -0.21)) -> None:
     size = BIN_SIZE if name == "bin" else BOX_SIZE
-    c = (0.46 + rng.uniform(-0.015, 0.015), -0.21 + rng.uniform(-0.015, 0.015))
+    c = (center[0] + rng.uniform(-0.015, 0.015), center[1] + rng.uniform(-0.015, 0.015))
     world.add_container(name, c, size)
-    placer.reserve(c, 0.0, max(size[:2]) / 2 * 1.2)
+    rect = (c[0] - size[0] / 2, c[0] + size[0] / 2, c[1] - size[1] / 2, c[1] + size[1] / 2)
+    placer.reserve_rect(rect)
+    world.keepout.append(rect)
 
 
-FREE_NO_DRAWER: list[Rect] = [(0.36, 0.70, -0.06, 0.28), (0.60, 0.72, -0.30, -0.06)]
-FREE_DRAWER_NO_BIN: list[Rect] = [(0.34, 0.70, -0.28, 0.06)]
-FREE_DRAWER_BIN: list[Rect] = [(0.34, 0.72, -0.08, 0.06), (0.60, 0.72, -0.30, -0.08)]
+FREE_NO_DRAWER: list[Rect] = [(0.34, 0.72, -0.30, 0.30)]
+FREE_DRAWER: list[Rect] = [(0.33, 0.72, -0.30, 0.06)]
 
 
 def build_scene(world: World, scene_id: str, rng: np.random.Generator, **options) -> SceneSpec:
@@ -158,7 +187,7 @@ def build_scene(world: World, scene_id: str, rng: np.random.Generator, **options
         raise ValueError(f"unknown scene {scene_id!r}; valid: {SCENES}")
     spec = SceneSpec(scene_id)
     if scene_id == "L1":  # cut: knife + one cuttable + distractors
-        placer = _Placer(rng, FREE_NO_DRAWER + [(0.36, 0.58, -0.30, -0.06)])
+        placer = _Placer(rng, FREE_NO_DRAWER)
         spec.knife = _place_knife(world, placer, rng)
         spec.cuttable = _place(world, placer, rng, options.get("cuttable") or rng.choice(CUTTABLES), CUTTABLE)
         for _ in range(options.get("n_distractors", int(rng.integers(1, 3)))):
@@ -172,7 +201,7 @@ def build_scene(world: World, scene_id: str, rng: np.random.Generator, **options
             name = str(rng.choice(NON_ROUND_DISTRACTORS))
             spec.distractors.append(_place(world, placer, rng, name, DISTRACTOR))
     elif scene_id == "L3":  # drawer + one drawer item
-        placer = _Placer(rng, FREE_DRAWER_NO_BIN)
+        placer = _Placer(rng, FREE_DRAWER)
         _add_drawer(world, rng, placer, options.get("drawer_open", bool(rng.integers(0, 2))))
         item = options.get("drawer_item") or str(rng.choice(DRAWER_ITEMS))
         spec.drawer_item = _place(world, placer, rng, item, DRAWER_ITEM)
@@ -189,15 +218,15 @@ def build_scene(world: World, scene_id: str, rng: np.random.Generator, **options
         for _ in range(options.get("n_trash", int(rng.integers(1, 3)))):
             spec.trash.append(_place(world, placer, rng, str(rng.choice(TRASH_CLASSES)), TRASH))
     elif scene_id == "H2":  # drawer + clean: the drawer item is never a trash class
-        placer = _Placer(rng, FREE_DRAWER_BIN)
-        _add_drawer(world, rng, placer, options.get("drawer_open", bool(rng.integers(0, 2))))
-        _add_bin(world, rng, placer)
+        placer = _Placer(rng, FREE_DRAWER)
+        _add_drawer(world, rng, placer, options.get("drawer_open", bool(rng.integers(0, 2))), center_y=0.22)
+        _add_bin(world, rng, placer, center=(0.66, -0.215))
         item = options.get("drawer_item") or str(rng.choice([d for d in DRAWER_ITEMS if d not in TRASH_CLASSES]))
         spec.drawer_item = _place(world, placer, rng, item, DRAWER_ITEM)
         for _ in range(options.get("n_trash", int(rng.integers(1, 3)))):
             spec.trash.append(_place(world, placer, rng, str(rng.choice(TRASH_CLASSES)), TRASH))
     elif scene_id == "H3":  # drawer + knife
-        placer = _Placer(rng, FREE_DRAWER_NO_BIN)
+        placer = _Placer(rng, FREE_DRAWER)
         _add_drawer(world, rng, placer, options.get("drawer_open", True))
         spec.knife = _place_knife(world, placer, rng)
     world.settle(60)

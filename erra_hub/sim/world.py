@@ -57,6 +57,7 @@ class World:
         self.objects: dict[str, SimObject] = {}
         self.drawer: Drawer | None = None
         self.fixtures: dict[str, Fixture] = {}
+        self.keepout: list[tuple[float, float, float, float]] = []
         self.camera: DepthCamera | None = None
         self.robot: PandaRobot | None = None
         self.sim_steps = 0
@@ -82,6 +83,7 @@ class World:
         self.objects = {}
         self.drawer = None
         self.fixtures = {}
+        self.keepout: list[tuple[float, float, float, float]] = []  # fixture footprints (x0, x1, y0, y1)
         self.sim_steps = 0
 
     def close(self) -> None:
@@ -179,7 +181,9 @@ class World:
             return False
         pos = self.position(key)
         d = np.abs(pos[:2] - fx.center_m[:2])
-        return bool(np.all(d <= fx.inner_half_m[:2] + 0.005) and pos[2] < fx.center_m[2] + 2 * fx.inner_half_m[2])
+        lo, _ = self.aabb(key)
+        # Inside the walls and resting below the rim (it may stick out above it, as in a real bin).
+        return bool(np.all(d <= fx.inner_half_m[:2] + 0.005) and lo[2] < fx.center_m[2] + 2 * fx.inner_half_m[2])
 
     def in_drawer(self, key: str) -> bool:
         if self.drawer is None or key not in self.objects:

@@ -133,10 +133,20 @@ def _level_at_most(z_m: float) -> int:
 
 
 def _grasp_yaw(world: World, key: str) -> float:
+    from erra_hub.sim.scenes import HAND_HALF_LENGTH_M, SYMMETRIC, _Placer
+
     obj = world.objects[key]
-    if obj.name in ("cosmetic", "can", "bottle", "ball", "orange", "apple"):
-        return 0.0  # rotationally symmetric about z
-    return world.yaw(key)
+    if obj.name not in SYMMETRIC:
+        return world.yaw(key)
+    # Rotationally symmetric: fingers along y (yaw 0) unless the hand would hit a fixture; then along x.
+    xy = world.position(key)[:2]
+
+    def clearance(d: np.ndarray) -> float:
+        seg = _Placer._seg_points(xy - d * HAND_HALF_LENGTH_M, xy + d * HAND_HALF_LENGTH_M)
+        return min((_Placer._rect_dist(seg, r) for r in world.keepout), default=1.0)
+
+    along_y, along_x = clearance(np.array([0.0, 1.0])), clearance(np.array([1.0, 0.0]))
+    return 0.0 if along_y >= min(along_x, 0.06) else np.pi / 2
 
 
 def _hang_m(world: World, key: str) -> float:
@@ -176,7 +186,7 @@ def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
                 fx = world.fixtures.get("bin" if s == Skill.PLACE_BIN else "box")
                 if fx is None:
                     return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
-                center = fx.center_m
+                center = _free_spot(world, fx)
                 rim = fx.center_m[2] + 2 * fx.inner_half_m[2]
             hang = _hang_m(world, ctx.target) if ctx.target is not None else 0.05
             z = _level_at_least(rim + 0.012 + hang)
@@ -210,6 +220,21 @@ def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
             return _cut_action(world, held, ctx.target)
         return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
     raise AssertionError(s)
+
+
+def _free_spot(world: World, fx) -> np.ndarray:
+    """The drop point in a container with the least already inside (centre or one of four quadrants)."""
+    q = fx.inner_half_m[:2] * 0.45
+    spots = [fx.center_m[:2]] + [fx.center_m[:2] + np.array([sx, sy]) * q for sx in (-1, 1) for sy in (-1, 1)]
+    held = world.held_key()
+    inside = [k for k in world.objects if k != held and world.in_fixture(k, fx.name)]
+
+    def load(spot):
+        tops = [world.aabb(k)[1][2] for k in inside if np.linalg.norm(world.position(k)[:2] - spot) < 0.06]
+        return max(tops, default=0.0)
+
+    best = min(range(len(spots)), key=lambda i: (round(load(spots[i]), 3), i))
+    return np.array([*spots[best], fx.center_m[2]])
 
 
 def _with_z(action: np.ndarray, z_index: int) -> np.ndarray:
