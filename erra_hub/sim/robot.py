@@ -65,7 +65,7 @@ class PandaRobot:
                 self.body,
                 finger,
                 lateralFriction=1.6,
-                spinningFriction=0.01,
+                spinningFriction=0.05,
                 frictionAnchor=True,
                 physicsClientId=client,
             )

@@ -105,7 +105,13 @@ class _Placer:
         return False
 
     def sample(
-        self, half_len: float, radius: float, yaw: float, offset_along: float = 0.0, symmetric: bool = False
+        self,
+        half_len: float,
+        radius: float,
+        yaw: float,
+        offset_along: float = 0.0,
+        symmetric: bool = False,
+        fixture_margin: float = FIXTURE_MARGIN_M,
     ) -> np.ndarray:
         """Returns a grasp-point position; the footprint is centred ``offset_along`` from it."""
         u = np.array([np.cos(yaw), np.sin(yaw)])
@@ -118,7 +124,7 @@ class _Placer:
             if not ends_ok:
                 continue
             pts = self._seg_points(a, b)
-            ok = all(self._rect_dist(pts, rect) >= radius + FIXTURE_MARGIN_M for rect in self.rects)
+            ok = all(self._rect_dist(pts, rect) >= radius + fixture_margin for rect in self.rects)
             dirs = [np.array([0.0, 1.0]), np.array([1.0, 0.0])] if symmetric else [np.array([u[1], -u[0]])]
             ok = ok and self.hand_fits(xy, dirs)
             for pa, pb, pr in self.placed:
@@ -141,7 +147,9 @@ def _place(world: World, placer: _Placer, rng, name: str, role: str) -> str:
     s = _scale(rng)
     half_len, radius = (v * s for v in _FOOTPRINT[name])
     yaw = float(rng.choice(YAW_CHOICES) + rng.uniform(-0.05, 0.05)) if half_len > 0 else float(rng.uniform(0, np.pi))
-    xy = placer.sample(half_len, radius, yaw, symmetric=name in SYMMETRIC)
+    # A cuttable keeps the held knife's handle and the hand (about 0.2 m away) clear of fixtures.
+    margin = FIXTURE_MARGIN_M + (0.2 if role == CUTTABLE else 0.0)
+    xy = placer.sample(half_len, radius, yaw, symmetric=name in SYMMETRIC, fixture_margin=margin)
     return world.add_object(name, role, xy, yaw, s).key
 
 

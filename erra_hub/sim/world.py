@@ -254,7 +254,7 @@ class World:
         blade_local = np.array(p.multiplyTransforms(inv_pos, inv_orn, blade_pos, [0, 0, 0, 1])[0])
         offset = float(n_local @ blade_local)
         d = obj.local_points @ n_local - offset
-        if min((d < 0).sum(), (d > 0).sum()) < 0.15 * len(d):
+        if min((d < 0).sum(), (d > 0).sum()) < 0.08 * len(d):
             return False
         neg, posi = split_points(obj.local_points, n_local, offset)
         gap = KNIFE_BLADE[1] / 2 + 0.002

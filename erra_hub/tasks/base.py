@@ -74,10 +74,19 @@ class Task:
     def setup(self, world: World, rng: np.random.Generator) -> None:
         """Initial set-up after the scene is built (e.g. an object already in the gripper)."""
 
-    def reset(self, world: World, rng: np.random.Generator) -> SceneSpec:
-        self.spec = build_scene(world, self.scene, rng, **self.scene_options(rng))
-        self.setup(world, rng)
-        return self.spec
+    def reset(self, world: World, rng: np.random.Generator, attempts: int = 8) -> SceneSpec:
+        """Builds the scene and the initial set-up; a rare failed layout or set-up grasp is redrawn
+        from the same generator (so the episode stays a pure function of its seed)."""
+        error: Exception | None = None
+        for _ in range(attempts):
+            try:
+                self.spec = build_scene(world, self.scene, rng, **self.scene_options(rng))
+                self.setup(world, rng)
+                return self.spec
+            except RuntimeError as e:  # layout or set-up grasp failed: clear the table and redraw
+                error = e
+                world.reset_world(world.camera.params)
+        raise RuntimeError(f"{self.task_id}: could not set up the scene in {attempts} attempts: {error}")
 
     def pre_grasp(self, world: World, key: str) -> None:
         """Puts an object in the gripper for real (scripted grasp), for 'held' initial set-ups."""

@@ -133,20 +133,24 @@ def _level_at_most(z_m: float) -> int:
 
 
 def _grasp_yaw(world: World, key: str) -> float:
-    from erra_hub.sim.scenes import HAND_HALF_LENGTH_M, SYMMETRIC, _Placer
+    from erra_hub.sim.scenes import SYMMETRIC
 
     obj = world.objects[key]
     if obj.name not in SYMMETRIC:
         return world.yaw(key)
     # Rotationally symmetric: fingers along y (yaw 0) unless the hand would hit a fixture; then along x.
     xy = world.position(key)[:2]
-
-    def clearance(d: np.ndarray) -> float:
-        seg = _Placer._seg_points(xy - d * HAND_HALF_LENGTH_M, xy + d * HAND_HALF_LENGTH_M)
-        return min((_Placer._rect_dist(seg, r) for r in world.keepout), default=1.0)
-
-    along_y, along_x = clearance(np.array([0.0, 1.0])), clearance(np.array([1.0, 0.0]))
+    along_y, along_x = _hand_clearance(world, xy, 0.0), _hand_clearance(world, xy, np.pi / 2)
     return 0.0 if along_y >= min(along_x, 0.06) else np.pi / 2
+
+
+def _hand_clearance(world: World, xy: np.ndarray, yaw_rad: float) -> float:
+    """Distance from the hand's finger axis at (xy, yaw) to the nearest fixture footprint."""
+    from erra_hub.sim.scenes import HAND_HALF_LENGTH_M, _Placer
+
+    d = np.array([np.sin(yaw_rad), -np.cos(yaw_rad)])
+    seg = _Placer._seg_points(xy - d * HAND_HALF_LENGTH_M, xy + d * HAND_HALF_LENGTH_M)
+    return min((_Placer._rect_dist(seg, r) for r in world.keepout), default=1.0)
 
 
 def _hang_m(world: World, key: str) -> float:
@@ -255,14 +259,23 @@ def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
     obj = world.objects[target]
     if obj.role == HALF:
         return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
-    # Blade plane across the object's long axis: knife direction = object yaw + 90 deg (mod 180).
-    desired_knife_dir = world.yaw(target) + np.pi / 2 if obj.name in ("banana", "eggplant") else knife_dir
-    turn = float(np.angle(np.exp(1j * (desired_knife_dir - knife_dir) * 2)) / 2)  # in (-90, 90] deg
-    yaw_bin = int(pose_to_action(0.5, 0.0, 0.0, yaw_now + turn, True)[3])
-    actual_turn = yaw_bin * YAW_STEP_RAD - yaw_now  # the arm turns exactly this much (see robot.move_linear)
-    c, s_ = np.cos(actual_turn), np.sin(actual_turn)
-    rot_offset = np.array([c * offset[0] - s_ * offset[1], s_ * offset[0] + c * offset[1]])
-    goal = world.position(target)[:2] - rot_offset
+    # Blade plane across the object's long axis: knife direction = object yaw + 90 deg (mod 180);
+    # a round object can be cut in any direction: take the one that keeps the hand clearest of fixtures.
+    if obj.name in ("banana", "eggplant"):
+        turns = [float(np.angle(np.exp(1j * (world.yaw(target) + np.pi / 2 - knife_dir) * 2)) / 2)]
+    else:
+        turns = [0.0] + [float(t) for t in np.arange(1, 8) * YAW_STEP_RAD - yaw_now]
+    best = None
+    for turn in turns:
+        yaw_bin = int(pose_to_action(0.5, 0.0, 0.0, yaw_now + turn, True)[3])
+        actual_turn = yaw_bin * YAW_STEP_RAD - yaw_now  # the arm turns exactly this much (robot.move_linear)
+        c, s_ = np.cos(actual_turn), np.sin(actual_turn)
+        rot_offset = np.array([c * offset[0] - s_ * offset[1], s_ * offset[0] + c * offset[1]])
+        goal = world.position(target)[:2] - rot_offset
+        score = min(_hand_clearance(world, goal, yaw_bin * YAW_STEP_RAD), 0.08)
+        if best is None or score > best[0] + 1e-9:
+            best = (score, goal, yaw_bin)
+    _, goal, yaw_bin = best
     lo, _ = world.aabb(knife)
     blade_below_tcp = float(tcp[2] - lo[2])
     z = _level_at_least(0.006 + blade_below_tcp)

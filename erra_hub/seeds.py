@@ -1,0 +1,18 @@
+"""The one seed rule: training episodes use even seeds, test episodes odd seeds (never overlapping)."""
+
+from __future__ import annotations
+
+SPLITS = ("train", "test")
+
+
+def episode_seed(split: str, index: int) -> int:
+    """The seed of the ``index``-th episode of a split (``index >= 0``)."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; valid: {SPLITS}")
+    if index < 0:
+        raise ValueError(f"episode index must be >= 0, got {index}")
+    return 2 * index + (0 if split == "train" else 1)
+
+
+def split_of_seed(seed: int) -> str:
+    return "train" if seed % 2 == 0 else "test"
