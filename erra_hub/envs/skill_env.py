@@ -1,0 +1,157 @@
+"""``erra_hub/ErraSkill-v0``: the fine-resolution MDP of DESIGN section 5 (one skill = one episode)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from erra_hub.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_TACTILE
+from erra_hub.envs.episode import Episode
+from erra_hub.envs.task_env import MAX_TEXT, TEXT_CHARSET, depth_space, depth_to_rgb
+from erra_hub.sim.world import World
+from erra_hub.tasks import TASK_IDS, resolve_task_ids
+from erra_hub.tasks.actions import ACTION_NVEC, action_to_pose, validate_action
+from erra_hub.tasks.language import DONE
+from erra_hub.tasks.skills import SkillContext, oracle_action, run_skill, skill_succeeded, start_skill
+
+AUX_SCALE_M = 0.25  # the auxiliary reward falls linearly to 0 at this distance from the oracle's target
+AUX_WEIGHT = 0.5
+
+
+class ErraSkillEnv(gym.Env):
+    """One motor skill (one action-language step) from an intermediate state of an ERRA task.
+
+    ``reset`` draws a task and a seed, builds the scene and lets the scripted skills run a random
+    number of the oracle's steps, so the skill starts in a state that the whole task really reaches
+    (drawer already open, knife already held, ...). The skill is the oracle's next step there.
+
+    ## Observation Space
+    ``Dict(depth: Box(0, 2.6, (240, 320), float32) metres, tactile: Box(0, 1, (1,), float32),
+    action_language: Text)``.
+
+    ## Action Space
+    ``MultiDiscrete((24, 33, 8, 8, 2))`` (x, y, z, yaw, close bins).
+
+    ## Rewards
+    Per primitive, ``0.5 / L * max(0, 1 - d / 0.25 m)`` where ``d`` is the distance between the
+    commanded pose and the scripted skill's pose for that primitive (the paper's linear auxiliary
+    reward; ``L`` = primitives in the skill), plus 1.0 at the end if the skill's predicate holds.
+
+    ## Success Criteria
+    ``info["is_success"]``: the skill's predicate (object held and lifted, object in the bin, drawer
+    open, object cut, ...), from ``erra_hub.tasks.skills.skill_succeeded``.
+
+    ## Episode Termination
+    After the skill's fixed number of primitives (``SKILL_LENGTH``), or when the physics breaks.
+
+    ``info["oracle_action"]`` holds the scripted skill's bins for the next primitive (for imitation).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    def __init__(self, tasks: str | list[str] = "all", render_mode: str | None = None):
+        self.task_ids = resolve_task_ids(tasks)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.observation_space = spaces.Dict(
+            {
+                OBS_DEPTH: depth_space(),
+                OBS_TACTILE: spaces.Box(0.0, 1.0, (1,), np.float32),
+                OBS_ACTION_LANGUAGE: spaces.Text(max_length=MAX_TEXT, min_length=0, charset=TEXT_CHARSET),
+            }
+        )
+        self.action_space = spaces.MultiDiscrete(np.array(ACTION_NVEC))
+        self.world: World | None = None
+        self.episode: Episode | None = None
+        self.ctx: SkillContext | None = None
+        self.k = 0
+        self._last_depth = None
+
+    def _obs(self) -> dict:
+        o = self.episode.observe()
+        self._last_depth = o.depth_m
+        d = o.as_dict()
+        d[OBS_ACTION_LANGUAGE] = self.ctx.step.text
+        return d
+
+    def _oracle_next(self):
+        return oracle_action(self.world, self.ctx, self.k) if self.k < self.ctx.step.length else None
+
+    def _info(self, success: bool) -> dict:
+        nxt = self._oracle_next()
+        return {
+            "task_id": self.episode.task_id,
+            "seed": self.episode.seed,
+            "action_language": self.ctx.step.text,
+            "is_success": success,
+            "primitive": self.k,
+            "oracle_action": None if nxt is None else nxt.copy(),
+            "failure_reason": self.episode.failure,
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        task_id = options.get("task_id")
+        if task_id is None:
+            task_id = self.task_ids[int(self.np_random.integers(len(self.task_ids)))]
+        elif task_id not in TASK_IDS:
+            raise ValueError(f"unknown task id {task_id!r}; valid ids: {', '.join(TASK_IDS)}")
+        ep_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
+        if self.world is None:
+            self.world = World()
+        self.episode = ep = Episode(self.world, task_id, ep_seed)
+        plan = ep.oracle_plan()
+        n_steps = len(plan) - 1  # skills before "Done"
+        skip = options.get("step_index")
+        if skip is None:
+            skip = int(ep.rng.integers(n_steps))
+        for _ in range(min(int(skip), n_steps - 1)):
+            nxt = ep.oracle_next_step()
+            if nxt == DONE:
+                break
+            ctx, results = run_skill(self.world, nxt)
+            if results and results[-1][1].broken:
+                ep.failure = results[-1][1].broken
+                break
+            if not skill_succeeded(self.world, ctx):
+                break
+        nxt = ep.oracle_next_step()
+        if nxt == DONE or ep.failure is not None:  # rare: fall back to the very first step
+            self.episode = ep = Episode(self.world, task_id, ep_seed)
+            nxt = ep.oracle_next_step()
+        self.ctx = start_skill(self.world, nxt)
+        self.k = 0
+        return self._obs(), self._info(False)
+
+    def step(self, action):
+        if self.ctx is None:
+            raise RuntimeError("call reset() before step()")
+        action = validate_action(action)
+        oracle = self._oracle_next()
+        self.episode.execute(action)
+        reward = 0.0
+        if oracle is not None:
+            a, o = action_to_pose(action), action_to_pose(oracle)
+            d = float(np.linalg.norm(a.as_array()[:3] - o.as_array()[:3]))
+            reward += AUX_WEIGHT / self.ctx.step.length * max(0.0, 1.0 - d / AUX_SCALE_M)
+        self.k += 1
+        broken = self.episode.failure is not None
+        done = broken or self.k >= self.ctx.step.length
+        success = (not broken) and done and skill_succeeded(self.world, self.ctx)
+        if success:
+            reward += 1.0
+        obs = self._obs()
+        return obs, reward, done, False, self._info(success)
+
+    def render(self):
+        if self._last_depth is None:
+            return np.zeros((240, 320, 3), np.uint8)
+        return depth_to_rgb(self._last_depth)
+
+    def close(self):
+        if self.world is not None:
+            self.world.close()
+            self.world = None
