@@ -1,0 +1,87 @@
+"""The oracle loop: the oracle planner with the scripted skills on one continuous task episode.
+
+This is the reference closed loop (planner -> skill -> observe -> planner ...) with both sides
+scripted. The data generator records it; ``erra-oracle`` measures it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from erra_hub.envs.episode import Episode, Observation
+from erra_hub.sim.world import PrimitiveResult, World
+from erra_hub.tasks.language import DONE
+from erra_hub.tasks.skills import SkillContext, oracle_action, skill_succeeded, start_skill
+
+
+@dataclass
+class OracleEpisode:
+    """The outcome of one oracle episode."""
+
+    task_id: str
+    seed: int
+    success: bool
+    steps: list[str] = field(default_factory=list)  # decisions, through "Done" if reached
+    primitives: int = 0
+    wall_s: float = 0.0
+    failure: str | None = None
+
+    @property
+    def decisions(self) -> int:
+        return len(self.steps)
+
+
+def decision_budget(plan_len: int) -> int:
+    """2x the oracle plan length + 2 (the evaluation protocol's step budget)."""
+    return 2 * plan_len + 2
+
+
+# Hooks: on_decision(episode, observation, next_step, remaining_plan); on_primitive(episode, observation
+# before the primitive, skill context, k, action, result, skill_done, skill_success).
+DecisionHook = Callable[[Episode, Observation, str, list[str]], None]
+PrimitiveHook = Callable[
+    [Episode, Observation, SkillContext, int, np.ndarray, PrimitiveResult, bool, bool], None
+]
+
+
+def run_oracle_episode(
+    world: World,
+    task_id: str,
+    seed: int,
+    on_decision: DecisionHook | None = None,
+    on_primitive: PrimitiveHook | None = None,
+) -> OracleEpisode:
+    t0 = time.perf_counter()
+    ep = Episode(world, task_id, seed)
+    budget = decision_budget(len(ep.oracle_plan()))
+    out = OracleEpisode(task_id, ep.seed, False)
+    obs = ep.observe()
+    for _ in range(budget):
+        nxt = ep.oracle_next_step()
+        if on_decision is not None:
+            on_decision(ep, obs, nxt, ep.oracle_plan())
+        out.steps.append(nxt)
+        if nxt == DONE:
+            break
+        ctx = start_skill(world, nxt)
+        for k in range(ctx.step.length):
+            action = oracle_action(world, ctx, k)
+            result = ep.execute(action)
+            last = k == ctx.step.length - 1 or result.broken is not None
+            ok = last and result.broken is None and skill_succeeded(world, ctx)
+            if on_primitive is not None:
+                on_primitive(ep, obs, ctx, k, action, result, last, ok)
+            obs = ep.observe()
+            if result.broken:
+                break
+        if ep.failure:
+            break
+    out.primitives = ep.primitives
+    out.failure = ep.failure
+    out.success = bool(out.steps and out.steps[-1] == DONE and ep.success())
+    out.wall_s = time.perf_counter() - t0
+    return out
