@@ -93,6 +93,10 @@ class ToySkillEnv(gym.Env):
         self._depth = np.clip(depth, 0.0, 10.0)
         return self._obs(), {}
 
+    def oracle_action(self) -> np.ndarray:
+        """The action that solves the current skill (privileged, for tests and BC data)."""
+        return np.array([self._target[0], self._target[1], self._z, 0, self._close], dtype=np.int64)
+
     def step(self, action):
         a = np.asarray(action, dtype=np.int64)
         if a.shape != (len(ACTION_NVEC),) or not self.action_space.contains(a):

@@ -6,8 +6,8 @@ OUT/
                                          ppo_config.json (this run's FinePPOConfig)
   checkpoints/<step>/training_state/     training_step.json, optimizer_*, rng_state.safetensors, ppo_state.json
   checkpoints/last -> <step>
-  logs/                                  TensorBoard events + progress.csv: SB3 scalars (rollout/success_rate,
-                                         success/<skill>, time/env_steps_per_s, train/*), one row per PPO iteration
+  logs/run_<first step>/                 TensorBoard events + progress.csv per run segment (a resume starts a new
+                                         one): rollout/success_rate, success/<skill>, time/env_steps_per_s, train/*
 ```
 ``<step>`` counts environment steps. ``ErraFinePolicy.from_pretrained(OUT/checkpoints/last/pretrained_model)``
 loads the result; ``--resume`` continues from ``checkpoints/last``.
@@ -43,6 +43,7 @@ from lerobot.utils.constants import (
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
 from tqdm import tqdm
 
@@ -96,6 +97,7 @@ class FinePPOConfig:
     # Policy
     init: str | None = None  # an erra_fine checkpoint (path or repo id), e.g. the BC warm start
     use_tactile: bool = True  # False: the "w/o touch" ablation (from scratch only)
+    policy: dict[str, Any] = field(default_factory=dict)  # ErraFineConfig overrides, from scratch (JSON)
     device: str = "cpu"
     torch_threads: int = 1
     # Checkpoints and logs
@@ -120,8 +122,15 @@ class FinePPOConfig:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"vec_env must be 'subproc' or 'dummy', got {self.vec_env!r}")
-        if not isinstance(self.env_kwargs, dict):
-            raise ValueError(f"env_kwargs must be a dict, got {self.env_kwargs!r}")
+        for name in ("env_kwargs", "policy"):
+            if not isinstance(getattr(self, name), dict):
+                raise ValueError(f"{name} must be a dict, got {getattr(self, name)!r}")
+        if self.init and self.policy:
+            raise ValueError(
+                "--policy overrides apply to a from-scratch policy; --init brings its own config"
+            )
+        if "use_tactile" in self.policy or "device" in self.policy:
+            raise ValueError("set use_tactile and device with their own options, not in --policy")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -247,6 +256,8 @@ class FinePPORun:
                 f"{ckpt_root} already has checkpoints: pass --resume or another --output-dir"
             )
 
+        torch.set_num_threads(cfg.torch_threads)
+        set_random_seed(cfg.seed)  # before the policy is built: a from-scratch init depends on the seed
         self.policy = self._make_policy()
         self.venv = self._make_venv()
         self.model = PPO(
@@ -268,9 +279,15 @@ class FinePPORun:
             verbose=0,
         )
         assert self.model.policy.network is self.policy.model  # one network, shared
-        self.model.set_logger(configure(str(self.out / "logs"), ["csv", "tensorboard"]))
         if self.resume_from is not None:
             self._load_training_state(self.resume_from)
+        # One log folder per run segment (SB3's CSV writer truncates): logs/run_<first step>/.
+        log_dir = (
+            self.out
+            / "logs"
+            / f"run_{get_step_checkpoint_dir(self.out, cfg.total_steps, self.model.num_timesteps).name}"
+        )
+        self.model.set_logger(configure(str(log_dir), ["csv", "tensorboard"]))
         self.preprocessor, self.postprocessor = make_erra_fine_pre_post_processors(self.policy.config)
         self.last_checkpoint: Path | None = self.resume_from
 
@@ -287,7 +304,9 @@ class FinePPORun:
                 )
             logger.info("PPO starts from %s", cfg.init)
             return ErraFinePolicy.from_pretrained(cfg.init, config=pcfg).train()
-        return ErraFinePolicy(ErraFineConfig(device=cfg.device, use_tactile=cfg.use_tactile)).train()
+        return ErraFinePolicy(
+            ErraFineConfig(device=cfg.device, use_tactile=cfg.use_tactile, **cfg.policy)
+        ).train()
 
     def _make_venv(self) -> VecEnv:
         cfg = self.cfg
@@ -319,7 +338,6 @@ class FinePPORun:
         return ckpt
 
     def learn(self) -> FinePPOResult:
-        torch.set_num_threads(self.cfg.torch_threads)
         callback = ErraFineCallback(self)
         remaining = self.cfg.total_steps - self.model.num_timesteps
         t0 = time.perf_counter()

@@ -62,7 +62,7 @@ class ErraFineConfig(PreTrainedConfig):
     strict_language: bool = True
 
     # Network (paper Fig. 2B): Conv block over depth, MLP over g_t = (L_e, T), concat, FCs, heads
-    conv_channels: tuple[int, ...] = (32, 64, 64)
+    conv_channels: tuple[int, ...] = (16, 32, 32)  # CPU budget: ~2x cheaper than (32, 64, 64)
     conv_kernels: tuple[int, ...] = (8, 4, 3)
     conv_strides: tuple[int, ...] = (4, 2, 1)
     coord_conv: bool = True  # add x/y coordinate channels: the action bins are absolute positions

@@ -74,15 +74,18 @@ def check_depth(depth_m: Tensor, config: ErraFineConfig, allow_downsampled: bool
 
 
 def check_tactile(tactile, batch_size: int) -> Tensor:
-    """Returns the tactile bit as (B, 1) float32; accepts (B,) or (B, 1) values in [0, 1]."""
-    t = torch.as_tensor(np.asarray(tactile) if not isinstance(tactile, Tensor) else tactile).float()
-    if t.ndim == 0:
-        t = t.reshape(1)
-    t = t.reshape(t.shape[0], -1) if t.ndim > 0 else t
-    if t.shape != (batch_size, 1):
+    """Returns the tactile bit as (B, 1) float32.
+
+    Accepts (B,) or (B, 1) values in [0, 1], and (1, B): a LeRobot dataset stores a (1,) feature as a
+    scalar column, so a collated batch is (B,) and ``AddBatchDimensionProcessorStep`` then makes it (1, B).
+    """
+    t = tactile if isinstance(tactile, Tensor) else torch.as_tensor(np.asarray(tactile))
+    t = t.float()
+    if t.ndim > 2 or t.numel() != batch_size or (t.ndim == 2 and 1 not in t.shape):
         raise ValueError(
             f"tactile must have shape ({batch_size},) or ({batch_size}, 1), got {tuple(t.shape)}"
         )
+    t = t.reshape(batch_size, 1)
     if not torch.isfinite(t).all() or float(t.min()) < 0.0 or float(t.max()) > 1.0:
         raise ValueError(f"tactile must be finite values in [0, 1], got {t.flatten().tolist()[:8]}")
     return t
@@ -236,7 +239,7 @@ class ErraFinePolicy(PreTrainedPolicy):
         loss = torch.stack(losses).mean()
         with torch.no_grad():
             correct = torch.stack([lg.argmax(1) == target[:, i] for i, lg in enumerate(logits)], dim=1)
-        info = {f"loss_{n}": float(v) for n, v in zip(ACTION_NAMES, losses, strict=True)}
+        info = {f"loss_{n}": float(v.detach()) for n, v in zip(ACTION_NAMES, losses, strict=True)}
         info |= {f"acc_{n}": float(c) for n, c in zip(ACTION_NAMES, correct.float().mean(0), strict=True)}
         info["acc_all"] = float(correct.all(1).float().mean())
         return loss, info

@@ -1,0 +1,363 @@
+"""erra_fine policy: config, text encoder, act/select_action, save/load, BC (direct and lerobot-train), bad input."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from erra_hub.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, STATE_KEY
+from erra_hub.policies.erra_fine.configuration_erra_fine import UNK_TOKEN, ErraFineConfig
+from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+from erra_hub.policies.erra_fine.text_encoder import ActionLanguageTokenizer, words
+from erra_hub.rl.toy_env import ToySkillEnv
+from erra_hub.tasks.actions import ACTION_NVEC, action_to_pose
+from erra_hub.tasks.language import DONE, all_steps
+
+STEPS = [s for s in all_steps() if s != DONE]
+# A tiny network (the transformers habit): the tests check behaviour, not capacity.
+TINY = dict(
+    depth_size=(60, 80), conv_channels=(8, 16, 16), conv_kernels=(4, 4, 3), conv_strides=(2, 2, 1),
+    depth_latent_dim=64, g_hidden_dim=32, hidden_dim=64,
+)  # fmt: skip
+
+
+def make_policy(seed: int = 0, **kwargs) -> ErraFinePolicy:
+    torch.manual_seed(seed)
+    return ErraFinePolicy(ErraFineConfig(device="cpu", **(TINY | kwargs))).eval()
+
+
+def toy_frames(n_episodes: int, seed: int = 0) -> list[dict]:
+    """Oracle frames of the toy skill env: depth (240, 320) m, tactile, text, action bins."""
+    env, frames = ToySkillEnv(), []
+    for ep in range(n_episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        done = False
+        while not done:
+            action = env.oracle_action()
+            nxt, reward, term, trunc, info = env.step(action)
+            done = term or trunc
+            frames.append(dict(obs=obs, action=action, reward=reward, done=done, success=info["is_success"]))
+            obs = nxt
+    return frames
+
+
+def as_batch(frames: list[dict]) -> dict:
+    return {
+        DEPTH_KEY: torch.from_numpy(np.stack([f["obs"]["depth"] for f in frames]))[:, None],
+        STATE_KEY: torch.from_numpy(np.stack([f["obs"]["tactile"] for f in frames])),
+        ACTION_LANGUAGE_KEY: [f["obs"]["action_language"] for f in frames],
+        "action": torch.from_numpy(np.stack([f["action"] for f in frames])).float(),
+    }
+
+
+def table_depth(batch: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    return (1.0 + 0.01 * rng.standard_normal((batch, 240, 320))).astype(np.float32)
+
+
+# ------------------------------------------------------------------------------------------------
+# Config and text encoder
+# ------------------------------------------------------------------------------------------------
+def test_defaults():
+    cfg = ErraFineConfig(device="cpu")
+    assert cfg.type == "erra_fine"
+    assert cfg.push_to_hub is False
+    assert cfg.action_nvec == ACTION_NVEC
+    assert cfg.depth_size == (120, 160) and cfg.input_depth_shape == (240, 320)
+    policy = ErraFinePolicy(cfg)
+    assert policy.name == "erra_fine"
+    assert set(cfg.input_features) == {DEPTH_KEY, STATE_KEY} and set(cfg.output_features) == {"action"}
+    assert policy.model.action_head.out_features == sum(ACTION_NVEC)
+    assert [t.shape[1] for t in policy.model.split_logits(torch.zeros(2, sum(ACTION_NVEC)))] == list(
+        ACTION_NVEC
+    )
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"depth_size": (0, 10)},
+        {"depth_size": (480, 640)},
+        {"action_nvec": (24, 33)},
+        {"conv_channels": (32, 64)},
+        {"vocab": ["a", "b", "c"]},
+        {"depth_scale_m": 0.0},
+    ],
+)
+def test_config_rejects_bad_values(kwargs):
+    with pytest.raises(ValueError):
+        ErraFineConfig(device="cpu", **kwargs)
+
+
+def test_tokenizer_covers_the_grammar():
+    cfg = ErraFineConfig(device="cpu")
+    tok = ActionLanguageTokenizer(cfg.vocab, cfg.max_language_tokens)
+    ids = tok(STEPS)
+    assert ids.shape == (len(STEPS), cfg.max_language_tokens)
+    assert not (ids == cfg.vocab.index(UNK_TOKEN)).any()
+    assert len({tuple(r) for r in ids.tolist()}) == len(STEPS)  # every step has its own id sequence
+    assert words("Grasp the can.") == ["grasp", "the", "can"]
+
+
+def test_language_embedding_is_learned_and_distinct():
+    policy = make_policy()
+    ids = policy.tokenizer(STEPS)
+    emb = policy.model.text_encoder(ids)
+    assert emb.shape == (len(STEPS), policy.config.language_dim)
+    assert torch.cdist(emb, emb).add(torch.eye(len(STEPS))).min() > 0  # pairwise distinct L_e
+    emb.sum().backward()
+    assert policy.model.text_encoder.word.weight.grad.abs().sum() > 0  # trained with the policy
+    assert "model.text_encoder.word.weight" in policy.state_dict()  # saved with the policy
+
+
+# ------------------------------------------------------------------------------------------------
+# Inference API
+# ------------------------------------------------------------------------------------------------
+def test_act_returns_valid_bins():
+    policy = make_policy()
+    out = policy.act(table_depth(3), STEPS[:3], np.array([0.0, 1.0, 0.0]))
+    assert out.shape == (3, 5) and out.dtype == np.int64
+    assert ((out >= 0) & (out < np.array(ACTION_NVEC))).all()
+    np.testing.assert_array_equal(out, policy.act(table_depth(3), STEPS[:3], np.array([0.0, 1.0, 0.0])))
+    sampled = policy.act(table_depth(3), STEPS[:3], np.zeros(3), deterministic=False)
+    assert ((sampled >= 0) & (sampled < np.array(ACTION_NVEC))).all()
+    for a in out:
+        action_to_pose(a)  # valid for the action space (validate_action)
+    single = policy.act(torch.from_numpy(table_depth(1)), "Grasp the can", torch.tensor([0.0]))
+    assert single.shape == (1, 5)
+
+
+def test_select_action_on_lerobot_batch():
+    policy = make_policy()
+    batch = as_batch(toy_frames(2))
+    del batch["action"]
+    action = policy.select_action(batch)
+    assert action.shape == (len(batch[ACTION_LANGUAGE_KEY]), 5) and action.dtype == torch.float32
+    np.testing.assert_array_equal(
+        action.long().numpy(),
+        policy.act(batch[DEPTH_KEY][:, 0], batch[ACTION_LANGUAGE_KEY], batch[STATE_KEY][:, 0]),
+    )
+    assert policy.predict_action_chunk(batch).shape == (action.shape[0], 1, 5)
+
+
+def test_use_tactile_false_ignores_tactile():
+    policy = make_policy(use_tactile=False)
+    depth, texts = table_depth(2), ["Grasp the can", "Open the drawer"]
+    logits0 = policy.model(
+        *policy._batch_inputs({DEPTH_KEY: depth, ACTION_LANGUAGE_KEY: texts, STATE_KEY: [0, 0]})
+    )
+    logits1 = policy.model(
+        *policy._batch_inputs({DEPTH_KEY: depth, ACTION_LANGUAGE_KEY: texts, STATE_KEY: [1, 1]})
+    )
+    torch.testing.assert_close(logits0.logits, logits1.logits, atol=0, rtol=0)
+    policy.act(depth, texts, np.zeros(2))
+
+
+# ------------------------------------------------------------------------------------------------
+# Save / load
+# ------------------------------------------------------------------------------------------------
+def _assert_same_policy(a: ErraFinePolicy, b: ErraFinePolicy) -> None:
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        torch.testing.assert_close(sa[k], sb[k], atol=0, rtol=0)
+    depth, texts, tactile = table_depth(4), STEPS[:4], np.array([0, 1, 0, 1.0])
+    np.testing.assert_array_equal(a.act(depth, texts, tactile), b.act(depth, texts, tactile))
+
+
+def test_save_load_round_trip(tmp_path):
+    policy = make_policy(seed=3)
+    policy.save_pretrained(tmp_path / "p")
+    assert {"config.json", "model.safetensors"} <= {p.name for p in (tmp_path / "p").iterdir()}
+    loaded = ErraFinePolicy.from_pretrained(tmp_path / "p")
+    assert loaded.config.vocab == policy.config.vocab
+    _assert_same_policy(policy, loaded)
+
+
+def test_from_pretrained_repo_id_offline_from_hf_cache(tmp_path):
+    """``from_pretrained("lab/erra-fine")`` resolves from the HF cache without network."""
+    policy = make_policy(seed=4)
+    policy.save_pretrained(tmp_path / "saved")
+    commit = "0" * 40
+    repo = tmp_path / "hub" / "models--lab--erra-fine"
+    snapshot = repo / "snapshots" / commit
+    snapshot.mkdir(parents=True)
+    for f in ("config.json", "model.safetensors"):
+        shutil.copy(tmp_path / "saved" / f, snapshot / f)
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text(commit)
+    loaded = ErraFinePolicy.from_pretrained(
+        "lab/erra-fine", cache_dir=tmp_path / "hub", local_files_only=True
+    )
+    _assert_same_policy(policy, loaded)
+
+
+# ------------------------------------------------------------------------------------------------
+# Bad input
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("depth", "texts", "tactile", "match"),
+    [
+        (table_depth(1), ["Juggle the can"], [0.0], "not an action-language step"),
+        (table_depth(1), ["Grasp the spoon"], [0.0], "unknown object"),
+        (table_depth(1), [DONE], [0.0], "no motor skill"),
+        (table_depth(1)[:, :120], ["Grasp the can"], [0.0], "depth must be"),
+        (table_depth(1)[0], ["Grasp the can"], [0.0], "depth must be"),
+        (np.full((1, 240, 320), np.nan, np.float32), ["Grasp the can"], [0.0], "NaN"),
+        (table_depth(1) * 1000.0, ["Grasp the can"], [0.0], "millimetres"),
+        (-table_depth(1), ["Grasp the can"], [0.0], ">= 0"),
+        (table_depth(2), ["Grasp the can"], [0.0, 0.0], "2 action-language strings|1 action-language"),
+        (table_depth(1), ["Grasp the can"], [float("nan")], "tactile"),
+        (table_depth(1), ["Grasp the can"], [0.0, 1.0], "tactile"),
+    ],
+)
+def test_bad_input_raises_value_error(depth, texts, tactile, match):
+    with pytest.raises(ValueError, match=match):
+        make_policy().act(depth, texts, np.asarray(tactile))
+
+
+def test_non_strict_language_is_a_documented_deterministic_fallback():
+    policy = make_policy(strict_language=False)
+    out = [policy.act(table_depth(1), ["Grip the can"], [0.0]) for _ in range(2)]
+    np.testing.assert_array_equal(out[0], out[1])
+    assert policy.tokenizer(["Grip the can"])[0, 0] == policy.config.vocab.index(UNK_TOKEN)
+
+
+def test_forward_rejects_bad_action_bins():
+    policy = make_policy()
+    batch = as_batch(toy_frames(1))
+    batch["action"][0, 0] = ACTION_NVEC[0]
+    with pytest.raises(ValueError, match="out of range"):
+        policy.forward(batch)
+    batch["action"][0, 0] = 0.5
+    with pytest.raises(ValueError, match="integers"):
+        policy.forward(batch)
+
+
+# ------------------------------------------------------------------------------------------------
+# Behaviour cloning
+# ------------------------------------------------------------------------------------------------
+def test_bc_forward_learns_the_oracle():
+    """BC fits oracle actions that depend on the depth image (the box position), not just their marginal."""
+    policy = make_policy().train()
+    batch = as_batch(toy_frames(6))
+    opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
+    loss0, info0 = policy.forward(batch)
+    for _ in range(100):
+        loss, info = policy.forward(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss)
+    assert loss.item() < 0.2 * loss0.item()
+    assert info0["acc_all"] < 0.2 and info["acc_all"] > 0.8
+
+
+ROLLOUT_FEATURES = {
+    "observation.images.depth": {
+        "dtype": "image",
+        "shape": (240, 320, 1),
+        "names": ["height", "width", "channels"],
+        "info": {"is_depth_map": True},
+    },
+    "observation.state": {"dtype": "float32", "shape": (1,), "names": ["tactile"]},
+    "observation.action_language": {"dtype": "string", "shape": (1,), "names": None},
+    "action": {"dtype": "float32", "shape": (5,), "names": ["x", "y", "z", "yaw", "close"]},
+    "target_pose": {"dtype": "float32", "shape": (4,), "names": ["x_m", "y_m", "z_m", "yaw_rad"]},
+    "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+    "next.done": {"dtype": "bool", "shape": (1,), "names": None},
+    "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+    "task_id": {"dtype": "string", "shape": (1,), "names": None},
+    "seed": {"dtype": "int64", "shape": (1,), "names": None},
+}
+
+
+def make_rollouts_dataset(root: Path, n_episodes: int):
+    """A tiny dataset with the features of ``lab/erra-rollouts`` (toy-env oracle frames)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset.create(
+        "local/erra_rollouts_tiny", fps=1, features=ROLLOUT_FEATURES, root=root, robot_type="erra_sim_panda",
+        use_videos=False,
+    )  # fmt: skip
+    env = ToySkillEnv()
+    try:
+        for ep in range(n_episodes):
+            obs, _ = env.reset(seed=ep)
+            done = False
+            while not done:
+                action = env.oracle_action()
+                nxt, reward, term, trunc, info = env.step(action)
+                done = term or trunc
+                ds.add_frame(
+                    {
+                        "observation.images.depth": obs["depth"][..., None],
+                        "observation.state": obs["tactile"],
+                        "observation.action_language": obs["action_language"],
+                        "action": action.astype(np.float32),
+                        "target_pose": action_to_pose(action).as_array(),
+                        "next.reward": np.array([reward], np.float32),
+                        "next.done": np.array([done]),
+                        "next.success": np.array([info["is_success"]]),
+                        "task_id": "toy",
+                        "seed": np.array([ep], np.int64),
+                        "task": obs["action_language"],
+                    }
+                )
+                obs = nxt
+            ds.save_episode()
+    finally:
+        ds.finalize()
+    return ds
+
+
+def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch):
+    """``lerobot-train --policy.type=erra_fine`` on a rollouts-like dataset writes a loadable checkpoint."""
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.scripts import lerobot_train
+
+    root = tmp_path / "rollouts"
+    make_rollouts_dataset(root, n_episodes=4)
+    out = tmp_path / "bc"
+    argv = [
+        "lerobot-train",
+        "--policy.discover_packages_path=erra_hub.policies",
+        "--policy.type=erra_fine",
+        "--policy.device=cpu",
+        "--dataset.repo_id=local/erra_rollouts_tiny",
+        f"--dataset.root={root}",
+        "--dataset.depth_output_unit=m",
+        "--dataset.use_imagenet_stats=false",
+        "--batch_size=4",
+        "--steps=3",
+        "--save_freq=3",
+        "--log_freq=1",
+        "--num_workers=0",
+        f"--output_dir={out}",
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    lerobot_train.main()
+
+    path = out / "checkpoints" / "last" / "pretrained_model"
+    cfg = PreTrainedConfig.from_pretrained(path)
+    assert cfg.type == "erra_fine"
+    policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(path))
+    frames = toy_frames(1, seed=100)
+    item = as_batch(frames[:1])
+    del item["action"]
+    raw = {
+        DEPTH_KEY: item[DEPTH_KEY][0],
+        STATE_KEY: item[STATE_KEY][0],
+        ACTION_LANGUAGE_KEY: item[ACTION_LANGUAGE_KEY][0],
+    }
+    action = post(policy.select_action(pre(raw)))
+    assert action.shape == (1, 5)
+    assert ((action >= 0) & (action < torch.tensor(ACTION_NVEC))).all()

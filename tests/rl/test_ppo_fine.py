@@ -1,0 +1,210 @@
+"""PPO glue for erra_fine: env wrappers, the SB3 policy around the erra_fine network, training,
+LeRobot-layout checkpoints, resume and --init. All on the numpy toy skill env (fast, no PyBullet)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+from erra_hub.rl.sb3_policy import ErraFineActorCriticPolicy
+from erra_hub.rl.toy_env import TOY_ENV_ID, ToySkillEnv
+from erra_hub.rl.train import FinePPOConfig, FinePPORun, train
+from erra_hub.rl.vec_obs import DEPTH_OBS, TOKENS_OBS, VecErraFineObservation, network_observation_space
+from erra_hub.rl.wrappers import decode_text, encode_text, make_skill_env
+from erra_hub.tasks.actions import ACTION_NVEC
+
+TOY = f"erra_hub.rl.toy_env:{TOY_ENV_ID}"
+TINY = dict(
+    depth_size=[60, 80], conv_channels=[8, 16, 16], conv_kernels=[4, 4, 3], conv_strides=[2, 2, 1],
+    depth_latent_dim=64, g_hidden_dim=32, hidden_dim=64,
+)  # fmt: skip
+
+
+def ppo_config(tmp_path, **kwargs) -> FinePPOConfig:
+    base = dict(
+        output_dir=str(tmp_path / "ppo"), envs=2, vec_env="dummy", env_id=TOY, total_steps=128, n_steps=32,
+        batch_size=32, n_epochs=2, save_freq=64, progress=False, policy=dict(TINY),
+    )  # fmt: skip
+    return FinePPOConfig(**(base | kwargs))
+
+
+def state(policy: ErraFinePolicy) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in policy.state_dict().items()}
+
+
+def test_toy_env_matches_the_skill_env_contract():
+    env = ToySkillEnv()
+    check_env(env, skip_render_check=True)
+    assert tuple(env.action_space.nvec) == ACTION_NVEC
+    assert env.observation_space["depth"].shape == (240, 320)
+
+
+def test_text_codes_round_trip():
+    assert (
+        decode_text(encode_text("Place the round object into the box"))
+        == "Place the round object into the box"
+    )
+    with pytest.raises(ValueError, match="longer than"):
+        encode_text("x" * 65)
+
+
+def test_sb3_policy_is_the_erra_fine_network(tmp_path):
+    """The SB3 policy's logits on wrapped observations equal ErraFinePolicy's on the raw ones."""
+    cfg = ErraFineConfig(device="cpu", **TINY)
+    policy = ErraFinePolicy(cfg).eval()
+    venv = VecErraFineObservation(DummyVecEnv([make_skill_env(TOY)] * 2), cfg)
+    venv.seed(5)  # env i is reset with seed 5 + i
+    obs = venv.reset()
+    raws = [ToySkillEnv().reset(seed=5 + i)[0] for i in range(2)]
+    raw = {k: [r[k] for r in raws] for k in raws[0]}
+    raw["depth"], raw["tactile"] = np.stack(raw["depth"]), np.stack(raw["tactile"])
+    assert venv.observation_space == network_observation_space(cfg)
+    assert obs[DEPTH_OBS].shape == (2, 1, 60, 80) and obs[TOKENS_OBS].shape == (2, cfg.max_language_tokens)
+
+    sb3 = ErraFineActorCriticPolicy(
+        venv.observation_space, venv.action_space, lambda _: 1e-4, network=policy.model
+    )
+    assert sb3.network is policy.model and sb3.action_net is policy.model.action_head
+    assert {id(p) for p in sb3.parameters()} == {id(p) for p in policy.parameters()}
+    with torch.no_grad():
+        obs_t, _ = sb3.obs_to_tensor(obs)
+        dist = sb3.get_distribution(obs_t)
+        sb3_logits = torch.cat([d.logits for d in dist.distribution], dim=1)
+        batch = {
+            "observation.images.depth": torch.from_numpy(raw["depth"]),
+            "observation.action_language": list(raw["action_language"]),
+            "observation.state": torch.from_numpy(raw["tactile"]),
+        }
+        ours = policy.model(*policy._batch_inputs(batch)).logits
+    logits_ours = torch.cat([torch.log_softmax(x, 1) for x in policy.model.split_logits(ours)], dim=1)
+    torch.testing.assert_close(sb3_logits, logits_ours, atol=1e-6, rtol=0)
+    np.testing.assert_array_equal(
+        sb3.predict(obs, deterministic=True)[0],
+        policy.act(raw["depth"], list(raw["action_language"]), raw["tactile"][:, 0]),
+    )
+
+
+def test_heads_must_match_the_env_action_space():
+    cfg = ErraFineConfig(device="cpu", **TINY)
+    with pytest.raises(ValueError, match="MultiDiscrete"):
+        ErraFineActorCriticPolicy(
+            network_observation_space(cfg),
+            gym.spaces.MultiDiscrete([24, 33, 8, 8]),
+            lambda _: 1e-4,
+            network=ErraFinePolicy(cfg).model,
+        )
+
+
+def test_ppo_trains_saves_and_resumes(tmp_path):
+    cfg = ppo_config(tmp_path)
+    run = FinePPORun(cfg)
+    before = state(run.policy)
+    result = run.learn()
+    out = tmp_path / "ppo"
+    assert result.num_timesteps == 128 and result.checkpoint_dir == out / "checkpoints" / "000128"
+    assert (out / "checkpoints" / "last").resolve() == result.checkpoint_dir
+    assert (out / "checkpoints" / "000064" / "pretrained_model" / "model.safetensors").exists()
+    for name in (
+        "training_step.json",
+        "optimizer_state.safetensors",
+        "rng_state.safetensors",
+        "ppo_state.json",
+    ):
+        assert (result.checkpoint_dir / "training_state" / name).exists()
+
+    # the weights moved and the PPO loss stayed finite
+    after = state(run.policy)
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    assert all(torch.isfinite(v).all() for v in after.values())
+    with open(out / "logs" / "run_000000" / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    losses = [float(r["train/loss"]) for r in rows if r.get("train/loss")]
+    assert losses and all(np.isfinite(losses))
+    assert "rollout/success_rate" in rows[0] and "time/env_steps_per_s" in rows[0]
+
+    # the checkpoint is a plain erra_fine policy with the trained weights
+    loaded = ErraFinePolicy.from_pretrained(result.checkpoint_dir / "pretrained_model")
+    for k, v in after.items():
+        torch.testing.assert_close(loaded.state_dict()[k], v, atol=0, rtol=0)
+    out_bins = loaded.act(np.ones((1, 240, 320), np.float32), ["Grasp the can"], np.zeros(1))
+    assert out_bins.shape == (1, 5)
+
+    # an existing run is not overwritten
+    with pytest.raises(FileExistsError):
+        FinePPORun(cfg)
+
+    # resume: same weights and optimizer state, then it continues counting
+    resumed = FinePPORun(ppo_config(tmp_path, total_steps=192, resume=True))
+    assert resumed.model.num_timesteps == 128
+    for k, v in after.items():
+        torch.testing.assert_close(resumed.policy.state_dict()[k], v, atol=0, rtol=0)
+    opt_a = run.model.policy.optimizer.state_dict()["state"]
+    opt_b = resumed.model.policy.optimizer.state_dict()["state"]
+    assert opt_a.keys() == opt_b.keys()
+    for k in opt_a:
+        torch.testing.assert_close(opt_a[k]["exp_avg"], opt_b[k]["exp_avg"], atol=0, rtol=0)
+    n_updates = resumed.model._n_updates
+    result2 = resumed.learn()
+    assert result2.num_timesteps == 192 and resumed.model._n_updates > n_updates
+    assert (out / "checkpoints" / "last").resolve().name == "000192"
+
+    # resuming with another config is a clear error
+    with pytest.raises(ValueError, match="another config.*lr"):
+        FinePPORun(ppo_config(tmp_path, total_steps=256, resume=True, lr=3e-4))
+    with pytest.raises(ValueError, match="another config.*policy"):
+        FinePPORun(ppo_config(tmp_path, total_steps=256, resume=True, policy=TINY | {"hidden_dim": 32}))
+    with pytest.raises(ValueError, match="no checkpoint"):
+        FinePPORun(ppo_config(tmp_path, output_dir=str(tmp_path / "empty"), resume=True))
+
+
+def test_init_from_a_bc_checkpoint(tmp_path):
+    torch.manual_seed(7)
+    bc = ErraFinePolicy(ErraFineConfig(device="cpu", **TINY))
+    bc.save_pretrained(tmp_path / "bc")
+    run = FinePPORun(ppo_config(tmp_path, init=str(tmp_path / "bc"), policy={}))
+    for k, v in bc.state_dict().items():
+        torch.testing.assert_close(run.policy.state_dict()[k], v, atol=0, rtol=0)
+    run.venv.close()
+    with pytest.raises(ValueError, match="use_tactile"):
+        FinePPORun(
+            ppo_config(
+                tmp_path,
+                output_dir=str(tmp_path / "b"),
+                init=str(tmp_path / "bc"),
+                policy={},
+                use_tactile=False,
+            )
+        )
+    with pytest.raises(ValueError, match="from-scratch"):
+        ppo_config(tmp_path, init=str(tmp_path / "bc"))
+
+
+def test_cli_with_subprocess_workers(tmp_path, capsys):
+    from erra_hub.scripts.erra_train_fine import main
+
+    out = tmp_path / "cli"
+    argv = [
+        "--envs", "2", "--total-steps", "64", "--lr", "1e-4", "--output-dir", str(out), "--env-id", TOY,
+        "--n-steps", "32", "--batch-size", "32", "--n-epochs", "1", "--progress", "false",
+        "--policy", json.dumps(TINY), "--use-tactile", "false",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    assert "64 env steps" in capsys.readouterr().out
+    loaded = ErraFinePolicy.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
+    assert loaded.config.use_tactile is False and loaded.config.depth_size == (60, 80)
+
+
+def test_bad_config_values(tmp_path):
+    for kwargs in ({"envs": 0}, {"lr": 0.0}, {"vec_env": "ray"}, {"policy": {"use_tactile": False}}):
+        with pytest.raises(ValueError):
+            ppo_config(tmp_path, **kwargs)
+    train  # noqa: B018  (the public entry point exists)
