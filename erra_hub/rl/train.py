@@ -310,7 +310,14 @@ class FinePPORun:
 
     def _make_venv(self) -> VecEnv:
         cfg = self.cfg
-        thunks = [make_skill_env(cfg.env_id, cfg.env_kwargs) for _ in range(cfg.envs)]
+        # Training episodes only (even seeds); cfg.seed shifts the episode stream.
+        first = cfg.seed * 1_000_000
+        thunks = [
+            make_skill_env(
+                cfg.env_id, cfg.env_kwargs, split="train", rank=i, n_workers=cfg.envs, first_index=first
+            )
+            for i in range(cfg.envs)
+        ]
         venv = SubprocVecEnv(thunks) if cfg.vec_env == "subproc" else DummyVecEnv(thunks)
         return VecErraFineObservation(VecMonitor(venv), self.policy.config)
 

@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from erra_hub.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_TACTILE
+from erra_hub.seeds import episode_seed
 
 TEXT_BYTES_KEY = "action_language_bytes"
 TEXT_BYTES = 64  # ErraSkill-v0's Text(max_length=64)
@@ -76,15 +77,46 @@ class EncodeActionLanguage(gym.ObservationWrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_skill_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> Callable[[], gym.Env]:
-    """A picklable thunk for ``SubprocVecEnv``: ``gym.make(env_id, **env_kwargs)`` + text encoding.
+class SplitSeeds(gym.Wrapper):
+    """Seeds every episode by the project's seed rule (``erra_hub.seeds``): train seeds are even.
 
+    Reset ``k`` of this env uses ``episode_seed(split, first_index + k * stride)``, so workers with
+    ``first_index = rank`` and ``stride = n_workers`` never share an episode, and no training episode
+    is a test episode. A seed passed to ``reset`` (SB3's ``VecEnv.seed``) is ignored: the rule decides.
+    """
+
+    def __init__(self, env: gym.Env, split: str = "train", first_index: int = 0, stride: int = 1):
+        super().__init__(env)
+        episode_seed(split, first_index)  # validates split and index
+        self.split, self.stride, self._next = split, stride, first_index
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        episode = episode_seed(self.split, self._next)
+        self._next += self.stride
+        return self.env.reset(seed=episode, options=options)
+
+
+def make_skill_env(
+    env_id: str,
+    env_kwargs: dict[str, Any] | None = None,
+    *,
+    split: str = "train",
+    rank: int = 0,
+    n_workers: int = 1,
+    first_index: int = 0,
+) -> Callable[[], gym.Env]:
+    """A picklable thunk for ``SubprocVecEnv``: ``gym.make(env_id, **env_kwargs)``, split seeds, text codes.
+
+    Worker ``rank`` of ``n_workers`` plays the split's episodes ``first_index + rank + k * n_workers``.
     ``env_id`` may use gymnasium's ``"module:EnvId"`` form so that a worker imports the module that
     registers it (e.g. ``"erra_hub.rl.toy_env:erra_hub/ToySkill-v0"``).
     """
     kwargs = dict(env_kwargs or {})
+    if not 0 <= rank < n_workers:
+        raise ValueError(f"rank must be in [0, {n_workers}), got {rank}")
 
     def _thunk() -> gym.Env:
-        return EncodeActionLanguage(gym.make(env_id, **kwargs))
+        env = SplitSeeds(gym.make(env_id, **kwargs), split, first_index + rank, n_workers)
+        return EncodeActionLanguage(env)
 
     return _thunk

@@ -19,7 +19,8 @@ from erra_hub.rl.sb3_policy import ErraFineActorCriticPolicy
 from erra_hub.rl.toy_env import TOY_ENV_ID, ToySkillEnv
 from erra_hub.rl.train import FinePPOConfig, FinePPORun, train
 from erra_hub.rl.vec_obs import DEPTH_OBS, TOKENS_OBS, VecErraFineObservation, network_observation_space
-from erra_hub.rl.wrappers import decode_text, encode_text, make_skill_env
+from erra_hub.rl.wrappers import SplitSeeds, decode_text, encode_text, make_skill_env
+from erra_hub.seeds import episode_seed
 from erra_hub.tasks.actions import ACTION_NVEC
 
 TOY = f"erra_hub.rl.toy_env:{TOY_ENV_ID}"
@@ -61,10 +62,13 @@ def test_sb3_policy_is_the_erra_fine_network(tmp_path):
     """The SB3 policy's logits on wrapped observations equal ErraFinePolicy's on the raw ones."""
     cfg = ErraFineConfig(device="cpu", **TINY)
     policy = ErraFinePolicy(cfg).eval()
-    venv = VecErraFineObservation(DummyVecEnv([make_skill_env(TOY)] * 2), cfg)
-    venv.seed(5)  # env i is reset with seed 5 + i
+    venv = VecErraFineObservation(
+        DummyVecEnv([make_skill_env(TOY, rank=i, n_workers=2) for i in range(2)]), cfg
+    )
     obs = venv.reset()
-    raws = [ToySkillEnv().reset(seed=5 + i)[0] for i in range(2)]
+    raws = [
+        ToySkillEnv().reset(seed=episode_seed("train", i))[0] for i in range(2)
+    ]  # worker i: train episode i
     raw = {k: [r[k] for r in raws] for k in raws[0]}
     raw["depth"], raw["tactile"] = np.stack(raw["depth"]), np.stack(raw["tactile"])
     assert venv.observation_space == network_observation_space(cfg)
@@ -91,6 +95,19 @@ def test_sb3_policy_is_the_erra_fine_network(tmp_path):
         sb3.predict(obs, deterministic=True)[0],
         policy.act(raw["depth"], list(raw["action_language"]), raw["tactile"][:, 0]),
     )
+
+
+def test_workers_play_disjoint_train_episodes():
+    seen = []
+    for rank in range(3):
+        env = make_skill_env(TOY, rank=rank, n_workers=3)()
+        for _ in range(4):
+            env.reset(seed=123)  # ignored: the seed rule decides
+            seen.append(env.unwrapped.np_random_seed)
+    assert len(set(seen)) == len(seen) and all(s % 2 == 0 for s in seen)
+    assert sorted(seen) == [episode_seed("train", i) for i in range(12)]
+    with pytest.raises(ValueError):
+        SplitSeeds(ToySkillEnv(), split="val")
 
 
 def test_heads_must_match_the_env_action_space():
