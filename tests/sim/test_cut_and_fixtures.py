@@ -1,0 +1,58 @@
+import numpy as np
+
+from erra_hub.sim.objects import CUTTABLE, split_points
+from erra_hub.tasks.skills import oracle_action, run_skill, skill_succeeded, start_skill
+
+
+def test_split_points_gives_two_halves_sharing_the_cut_face():
+    pts = np.random.default_rng(0).normal(size=(200, 3))
+    neg, pos = split_points(pts, np.array([1.0, 0, 0]), 0.0)
+    assert (neg[:, 0] <= 1e-9).all() and (pos[:, 0] >= -1e-9).all()
+    assert len(neg) > 50 and len(pos) > 50
+
+
+def test_held_knife_blade_cuts_the_object_into_two_halves(world):
+    world.add_object("knife", "knife", (0.45, -0.1), 0.0, 1.0, key="knife")
+    world.add_object("apple", CUTTABLE, (0.55, 0.12), 0.0, 1.0, key="apple")
+    world.settle()
+    ctx, _ = run_skill(world, "Grasp the knife")
+    assert skill_succeeded(world, ctx) and world.held_key() == "knife"
+    ctx = start_skill(world, "Cut the apple")
+    assert not world.halves_of("apple")
+    world.execute(oracle_action(world, ctx, 0))
+    halves = world.halves_of("apple")
+    assert len(halves) == 2 and "apple" not in world.objects
+    assert skill_succeeded(world, ctx)
+    # The halves are real bodies resting on the table, on both sides of the blade.
+    pa, pb = (world.position(h) for h in halves)
+    assert np.linalg.norm(pa - pb) > 0.005
+    assert world.check_physics() is None
+
+
+def test_knife_not_held_does_not_cut(world):
+    world.add_object("knife", "knife", (0.45, -0.1), 0.0, 1.0, key="knife")
+    world.add_object("apple", CUTTABLE, (0.6, 0.1), 0.0, 1.0, key="apple")
+    world.settle()
+    ctx = start_skill(world, "Cut the apple")
+    world.execute(oracle_action(world, ctx, 0))
+    assert world.halves_of("apple") == [] and "apple" in world.objects
+
+
+def test_drawer_opens_and_closes_through_its_joint(world):
+    world.add_drawer(0.6, 0.2, 0.0)
+    world.settle()
+    ctx, _ = run_skill(world, "Open the drawer")
+    assert skill_succeeded(world, ctx) and world.drawer_opening_m() >= 0.10
+    ctx, _ = run_skill(world, "Close the drawer")
+    assert skill_succeeded(world, ctx) and world.drawer_opening_m() <= 0.012
+
+
+def test_object_placed_in_bin_is_in_bin(world):
+    world.add_container("bin", (0.46, -0.21), (0.22, 0.22, 0.11))
+    world.add_object("chips", "trash", (0.5, 0.1), 0.0, 1.0, key="chips")
+    world.settle()
+    assert not world.in_fixture("chips", "bin") and world.on_table("chips")
+    run_skill(world, "Grasp an object")
+    ctx, _ = run_skill(world, "Place the object into the bin")
+    assert skill_succeeded(world, ctx)
+    assert world.in_fixture("chips", "bin") and not world.on_table("chips")

@@ -1,0 +1,108 @@
+import numpy as np
+import pybullet as p
+import pytest
+
+from erra_hub.sim.camera import CameraParams, DepthCamera
+from erra_hub.sim.world import World
+from erra_hub.tasks.actions import Z_LEVELS, pose_to_action
+
+
+def _grasp(world: World, key: str, z: float) -> None:
+    pos = world.position(key)
+    a = pose_to_action(pos[0], pos[1], z, 0.0, True)
+    world.execute(a)
+    a[2] = len(Z_LEVELS) - 1
+    world.execute(a)
+
+
+def test_friction_grasp_lifts_object_and_tactile_follows_contact(world):
+    world.add_object("can", "trash", (0.5, 0.0), 0.0, 1.0, key="can")
+    world.settle()
+    assert world.tactile() == 0
+    _grasp(world, "can", 0.04)
+    assert world.tactile() == 1
+    assert world.held_key() == "can"
+    assert world.is_lifted("can")
+    # No constraint holds it: only contacts with both fingers.
+    assert p.getNumConstraints(physicsClientId=world.client) == 0
+    world.release()
+    world.settle(240)
+    assert world.tactile() == 0 and world.held_key() is None
+    assert not world.is_lifted("can")
+
+
+def test_tactile_zero_when_closing_on_nothing(world):
+    world.add_object("cube", "distractor", (0.6, 0.2), 0.0, 1.0, key="cube")
+    world.settle()
+    world.execute(pose_to_action(0.45, -0.1, 0.012, 0.0, True))  # close beside, not on, the cube
+    assert world.tactile() == 0
+    assert world.robot.finger_opening_m() < 0.005
+
+
+def test_tactile_zero_when_only_one_finger_touches(world):
+    world.add_object("cube", "distractor", (0.5, 0.0), 0.0, 1.0, key="cube")
+    world.settle()
+    # Fingers close along y at yaw 0; offset the TCP in y so only one finger can reach the cube.
+    world.execute(pose_to_action(0.5, 0.06, 0.025, 0.0, False))
+    left, right = (world.robot.finger_contacts(f) for f in (9, 10))
+    assert world.tactile() == int(bool(left & right))
+    assert world.tactile() == 0
+
+
+def test_two_worlds_in_one_process_do_not_interfere():
+    a, b = World(), World()
+    try:
+        a.add_object("can", "trash", (0.5, 0.0), 0.0, 1.0, key="can")
+        a.settle()
+        _grasp(a, "can", 0.04)
+        assert a.held_key() == "can"
+        assert b.objects == {} and b.tactile() == 0
+        assert np.allclose(b.robot.tcp_position(), World().robot.tcp_position(), atol=1e-6)
+    finally:
+        a.close()
+        b.close()
+
+
+def test_depth_is_metric_and_randomised_camera_is_seeded(world):
+    d = world.depth_m()
+    assert d.shape == (240, 320) and d.dtype == np.float32
+    # The table top is roughly 0.8-1.0 m from the camera.
+    centre = d[100:140, 140:180]
+    assert 0.6 < float(np.median(centre)) < 1.2
+    p1 = CameraParams.randomised(np.random.default_rng(3))
+    p2 = CameraParams.randomised(np.random.default_rng(3))
+    p3 = CameraParams.randomised(np.random.default_rng(4))
+    assert p1 == p2 and p1 != p3
+    assert np.all(np.abs(np.array(p1.eye_m) - np.array(CameraParams.nominal().eye_m)) <= 0.0025 + 1e-9)
+    assert abs(p1.fov_deg - CameraParams.nominal().fov_deg) <= 0.025 + 1e-9
+
+
+def test_object_in_depth_is_closer_than_table(world):
+    empty = world.depth_m()
+    world.add_object("bottle", "trash", (0.52, 0.0), 0.0, 1.0)
+    world.settle()
+    with_bottle = world.depth_m()
+    assert (empty - with_bottle).max() > 0.1  # a 13 cm bottle shows up in depth
+
+
+def test_bad_actions_raise_value_error(world):
+    for bad in ([0, 0, 0, 0], [0, 0, 0, 0, 2], [np.nan, 0, 0, 0, 0], [0.5, 0, 0, 0, 0], [-1, 0, 0, 0, 0], ["a"] * 5):
+        with pytest.raises(ValueError):
+            world.execute(np.array(bad))
+
+
+def test_object_off_the_table_is_detected(world):
+    world.add_object("ball", "round", (0.5, 0.0), 0.0, 1.0, key="ball")
+    p.resetBasePositionAndOrientation(world.objects["ball"].body, [1.5, 0, 0.2], [0, 0, 0, 1], physicsClientId=world.client)
+    world.settle(240)
+    reason = world.check_physics()
+    assert reason is not None and "fell off the table" in reason
+
+
+def test_camera_renders_requested_size():
+    w = World()
+    try:
+        cam = DepthCamera(w.client, CameraParams.nominal(), width=80, height=60)
+        assert cam.depth_m().shape == (60, 80)
+    finally:
+        w.close()

@@ -1,0 +1,99 @@
+import numpy as np
+import pytest
+
+from erra_hub.envs.episode import Episode
+from erra_hub.eval.oracle import run_oracle_episode
+from erra_hub.sim.world import World
+from erra_hub.tasks import FAMILIES, TASK_IDS, TASKS, make_task, resolve_task_ids
+from erra_hub.tasks.language import DONE, is_step, parse_step
+from erra_hub.tasks.skills import run_skill
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = World()
+    yield w
+    w.close()
+
+
+def test_registry_has_the_17_tasks_in_order():
+    assert list(TASKS) == list(TASK_IDS) and len(TASKS) == 17
+    fams = [TASKS[t].family for t in TASK_IDS]
+    assert fams == ["short"] * 10 + ["long"] * 4 + ["hybrid"] * 3
+    assert all(FAMILIES[t] == TASKS[t].family for t in TASK_IDS)
+    assert len({TASKS[t].scene for t in TASK_IDS}) == 7
+
+
+def test_unknown_task_id_lists_valid_ids():
+    with pytest.raises(ValueError, match="valid ids: open_drawer"):
+        resolve_task_ids("open_drawer,fly")
+    with pytest.raises(ValueError):
+        make_task("nope")
+    assert resolve_task_ids("hybrid") == list(TASK_IDS[14:])
+
+
+@pytest.mark.parametrize("task_id", TASK_IDS)
+def test_oracle_reaches_success_on_two_seeds(world, task_id):
+    for seed in (1, 3):
+        r = run_oracle_episode(world, task_id, seed)
+        assert r.success, (task_id, seed, r.steps, r.failure)
+        assert r.steps[-1] == DONE and all(is_step(s) for s in r.steps)
+
+
+def test_plan_is_state_dependent_for_drawer_task(world):
+    plans = {}
+    for seed in range(1, 40, 2):
+        ep = Episode(world, "put_into_drawer", seed)
+        plans.setdefault(world.drawer_opening_m() > 0.1, (ep.oracle_plan(), ep.task.slot_name(world)))
+        if len(plans) == 2:
+            break
+    closed, item_c = plans[False]
+    opened, item_o = plans[True]
+    assert closed == ["Open the drawer", f"Grasp the {item_c}", f"Place the {item_c} into the drawer",
+                      "Close the drawer", DONE]
+    assert opened == [f"Grasp the {item_o}", f"Place the {item_o} into the drawer", "Close the drawer", DONE]
+
+
+def test_tactile_decides_next_step_for_same_instruction(world):
+    # Paper Fig. 3: same instruction, next step depends on whether the object is held.
+    ep = Episode(world, "clean_table", 5)
+    assert ep.oracle_next_step() == "Grasp an object" and ep.observe().tactile == 0
+    run_skill(world, "Grasp an object")
+    assert ep.observe().tactile == 1
+    assert ep.oracle_next_step() == "Place the object into the bin"
+
+
+def test_success_predicates_true_and_false_on_constructed_states(world):
+    ep = Episode(world, "open_drawer", 1)
+    assert not ep.task.success(world)
+    world.drawer.body  # noqa: B018
+    import pybullet as p
+
+    p.resetJointState(world.drawer.body, 0, 0.14, physicsClientId=world.client)
+    assert ep.task.success(world) and ep.oracle_next_step() == DONE
+
+    ep = Episode(world, "clean_table", 1)
+    assert not ep.task.success(world)
+    bin_ = world.fixtures["bin"]
+    for i, key in enumerate(ep.task.spec.trash):
+        xy = bin_.center_m[:2] + np.array([0.05 * (i % 2) - 0.025, 0.05 * (i // 2) - 0.025])
+        p.resetBasePositionAndOrientation(
+            world.objects[key].body, [*xy, 0.1 + 0.05 * i], [0, 0, 0, 1], physicsClientId=world.client
+        )
+    world.settle(240)
+    assert ep.task.success(world) and ep.oracle_next_step() == DONE
+
+    ep = Episode(world, "cut_object", 1)
+    assert not ep.task.success(world)
+    knife, target = world.objects[ep.task.spec.knife], world.objects[ep.task.spec.cuttable]
+    world._cut(knife, target)  # the cut mechanics, applied directly at the blade's current plane
+    assert ep.task.success(world) == bool(world.halves_of(ep.task.spec.cuttable))
+
+
+def test_instructions_fill_the_slot_and_parse_steps(world):
+    ep = Episode(world, "put_into_drawer_clean_table", 7)
+    item = ep.task.slot_name(world)
+    assert item in ("cosmetic", "clip")  # never a trash class in H2
+    assert item in ep.instruction
+    for s in ep.oracle_plan():
+        parse_step(s)
