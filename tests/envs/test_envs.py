@@ -1,0 +1,116 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import erra_hub  # noqa: F401  (registers the envs)
+from erra_hub.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_INSTRUCTION, OBS_TACTILE
+from erra_hub.tasks.language import is_step
+
+
+def test_import_does_not_load_pybullet():
+    import subprocess
+    import sys
+
+    code = "import sys, erra_hub, erra_hub.tasks.language; print('pybullet' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("env_id", ["erra_hub/ErraTask-v0", "erra_hub/ErraSkill-v0"])
+def test_check_env(env_id):
+    env = gym.make(env_id, tasks="grasp_on_table")
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", ["erra_hub/ErraTask-v0", "erra_hub/ErraSkill-v0"])
+def test_same_seed_same_depth_and_outcome(env_id):
+    env = gym.make(env_id, tasks="clean_table")
+    try:
+        runs = []
+        for _ in range(2):
+            obs, info = env.reset(seed=11)
+            action = np.array([10, 20, 0, 2, 1])
+            obs2, r, *_ = env.step(action)
+            runs.append((obs[OBS_DEPTH], obs2[OBS_DEPTH], obs2[OBS_TACTILE], r))
+        assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+        assert runs[0][2:] == runs[1][2:] or np.array_equal(runs[0][2], runs[1][2])
+        obs3, _ = env.reset(seed=13)
+        assert not np.array_equal(obs3[OBS_DEPTH], runs[0][0])
+    finally:
+        env.close()
+
+
+def test_task_env_observation_and_oracle_episode():
+    env = gym.make("erra_hub/ErraTask-v0", task="grasp_knife")
+    try:
+        obs, info = env.reset(seed=1)
+        assert obs[OBS_DEPTH].shape == (240, 320) and obs[OBS_DEPTH].dtype == np.float32
+        assert obs[OBS_INSTRUCTION] == info["instruction"] and "knife" in obs[OBS_INSTRUCTION]
+        assert env.unwrapped.task_description == obs[OBS_INSTRUCTION]
+        from erra_hub.tasks.skills import oracle_action, start_skill
+
+        world = env.unwrapped.world
+        ctx = start_skill(world, "Grasp the knife")
+        for k in range(ctx.step.length):
+            obs, reward, term, trunc, info = env.step(oracle_action(world, ctx, k))
+        assert info["is_success"] and reward == 1.0 and obs[OBS_TACTILE][0] == 1.0
+        assert env.render().shape == (240, 320, 3)
+    finally:
+        env.close()
+
+
+def test_skill_env_episode_and_rewards():
+    env = gym.make("erra_hub/ErraSkill-v0", tasks="put_into_drawer")
+    try:
+        obs, info = env.reset(seed=2)
+        assert is_step(obs[OBS_ACTION_LANGUAGE])
+        total, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, info = env.step(info["oracle_action"])
+            total += r
+            done = term or trunc
+        assert info["is_success"] and total == pytest.approx(1.5)
+        # A bad policy gets neither the success reward nor the full auxiliary reward.
+        obs, info = env.reset(seed=2)
+        total, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, info = env.step(np.array([0, 0, 7, 0, 0]))
+            total += r
+            done = term or trunc
+        assert not info["is_success"] and total < 0.5
+    finally:
+        env.close()
+
+
+def test_bad_input_errors():
+    with pytest.raises(ValueError, match="valid ids"):
+        gym.make("erra_hub/ErraTask-v0", task="make_coffee")
+    env = gym.make("erra_hub/ErraTask-v0", task="open_drawer")
+    try:
+        env.reset(seed=1)
+        for bad in (np.array([0, 0, 0, 0]), np.array([99, 0, 0, 0, 0]), np.array([np.nan, 0, 0, 0, 0])):
+            with pytest.raises(ValueError):
+                env.step(bad)
+        with pytest.raises(ValueError, match="valid ids"):
+            env.reset(seed=1, options={"task_id": "nope"})
+    finally:
+        env.close()
+
+
+def test_async_vector_env():
+    from gymnasium.vector import AsyncVectorEnv
+
+    from erra_hub.envs import env_fn
+
+    venv = AsyncVectorEnv([env_fn("erra_hub/ErraSkill-v0", tasks="grasp_round") for _ in range(2)], context="spawn")
+    try:
+        obs, info = venv.reset(seed=[1, 3])
+        assert obs[OBS_DEPTH].shape == (2, 240, 320)
+        obs, r, term, trunc, info = venv.step(np.array([[10, 16, 1, 0, 1], [10, 16, 1, 0, 1]]))
+        assert r.shape == (2,) and obs[OBS_TACTILE].shape == (2, 1)
+    finally:
+        venv.close()
