@@ -43,7 +43,9 @@ class DepthCamera:
     everywhere (the EGL plugin's output depends on the OpenGL driver).
     """
 
-    def __init__(self, client: int, params: CameraParams, width: int = DEPTH_WIDTH, height: int = DEPTH_HEIGHT):
+    def __init__(
+        self, client: int, params: CameraParams, width: int = DEPTH_WIDTH, height: int = DEPTH_HEIGHT
+    ):
         self.client = client
         self.params = params
         self.width, self.height = width, height

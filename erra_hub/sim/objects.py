@@ -104,7 +104,9 @@ def _spawn(client: int, col: int, vis: int, mass: float, pos, yaw: float) -> int
 
 def ellipsoid_points(rx: float, ry: float, rz: float, n: int = 10) -> np.ndarray:
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 2 * n, endpoint=False), np.linspace(0.05, np.pi - 0.05, n))
-    pts = np.stack([rx * np.sin(v) * np.cos(u), ry * np.sin(v) * np.sin(u), rz * np.cos(v)], -1).reshape(-1, 3)
+    pts = np.stack([rx * np.sin(v) * np.cos(u), ry * np.sin(v) * np.sin(u), rz * np.cos(v)], -1).reshape(
+        -1, 3
+    )
     return np.vstack([pts, [[0, 0, rz], [0, 0, -rz]]])
 
 

@@ -102,7 +102,9 @@ class PandaRobot:
         return TcpPose(self.tcp_position(), self._yaw)
 
     def finger_opening_m(self) -> float:
-        return float(sum(p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in FINGER_JOINTS))
+        return float(
+            sum(p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in FINGER_JOINTS)
+        )
 
     def finger_contacts(self, finger: int) -> set[int]:
         """Bodies (other than the robot) touching one finger link."""

@@ -22,7 +22,13 @@ from erra_hub.sim.objects import (
     TRASH,
 )
 from erra_hub.sim.world import World
-from erra_hub.tasks.language import CUTTABLES, DRAWER_ITEMS, NON_ROUND_DISTRACTORS, ROUND_CLASSES, TRASH_CLASSES
+from erra_hub.tasks.language import (
+    CUTTABLES,
+    DRAWER_ITEMS,
+    NON_ROUND_DISTRACTORS,
+    ROUND_CLASSES,
+    TRASH_CLASSES,
+)
 
 SCENES = ("L1", "L2", "L3", "L4", "H1", "H2", "H3")
 SCALE_RANGE = (0.85, 1.15)
@@ -120,7 +126,9 @@ class _Placer:
             xy = np.array([self.rng.uniform(r[0], r[1]), self.rng.uniform(r[2], r[3])])
             c = xy + u * offset_along
             a, b = c - u * half_len, c + u * half_len
-            ends_ok = all(any(q[0] <= e[0] <= q[1] and q[2] <= e[1] <= q[3] for q in self.regions) for e in (a, b))
+            ends_ok = all(
+                any(q[0] <= e[0] <= q[1] and q[2] <= e[1] <= q[3] for q in self.regions) for e in (a, b)
+            )
             if not ends_ok:
                 continue
             pts = self._seg_points(a, b)
@@ -146,7 +154,11 @@ def _scale(rng) -> float:
 def _place(world: World, placer: _Placer, rng, name: str, role: str) -> str:
     s = _scale(rng)
     half_len, radius = (v * s for v in _FOOTPRINT[name])
-    yaw = float(rng.choice(YAW_CHOICES) + rng.uniform(-0.05, 0.05)) if half_len > 0 else float(rng.uniform(0, np.pi))
+    yaw = (
+        float(rng.choice(YAW_CHOICES) + rng.uniform(-0.05, 0.05))
+        if half_len > 0
+        else float(rng.uniform(0, np.pi))
+    )
     # A cuttable keeps the held knife's handle and the hand (about 0.2 m away) clear of fixtures.
     margin = FIXTURE_MARGIN_M + (0.2 if role == CUTTABLE else 0.0)
     xy = placer.sample(half_len, radius, yaw, symmetric=name in SYMMETRIC, fixture_margin=margin)
@@ -199,7 +211,9 @@ def build_scene(world: World, scene_id: str, rng: np.random.Generator, **options
         spec.knife = _place_knife(world, placer, rng)
         spec.cuttable = _place(world, placer, rng, options.get("cuttable") or rng.choice(CUTTABLES), CUTTABLE)
         for _ in range(options.get("n_distractors", int(rng.integers(1, 3)))):
-            spec.distractors.append(_place(world, placer, rng, str(rng.choice(("cube", "ball", "bottle"))), DISTRACTOR))
+            spec.distractors.append(
+                _place(world, placer, rng, str(rng.choice(("cube", "ball", "bottle"))), DISTRACTOR)
+            )
     elif scene_id == "L2":  # round objects + non-round distractors + box
         placer = _Placer(rng, FREE_NO_DRAWER)
         _add_bin(world, rng, placer, "box")
@@ -229,7 +243,9 @@ def build_scene(world: World, scene_id: str, rng: np.random.Generator, **options
         placer = _Placer(rng, FREE_DRAWER)
         _add_drawer(world, rng, placer, options.get("drawer_open", bool(rng.integers(0, 2))), center_y=0.22)
         _add_bin(world, rng, placer, center=(0.66, -0.215))
-        item = options.get("drawer_item") or str(rng.choice([d for d in DRAWER_ITEMS if d not in TRASH_CLASSES]))
+        item = options.get("drawer_item") or str(
+            rng.choice([d for d in DRAWER_ITEMS if d not in TRASH_CLASSES])
+        )
         spec.drawer_item = _place(world, placer, rng, item, DRAWER_ITEM)
         for _ in range(options.get("n_trash", int(rng.integers(1, 3)))):
             spec.trash.append(_place(world, placer, rng, str(rng.choice(TRASH_CLASSES)), TRASH))

@@ -5,6 +5,7 @@ Several worlds in one process never interfere: every call passes its own ``physi
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,10 +35,6 @@ TABLE_CENTER = (0.4, 0.0, -0.3)
 FLOOR_Z = -0.05  # anything below this has fallen off the table or through it
 MAX_SPEED = 4.0  # m/s: faster means the solver exploded
 CUT_TRIGGER_M = 0.004  # blade within this distance of a cuttable -> the cut happens
-
-
-class PhysicsBroken(RuntimeError):
-    """The episode cannot continue (object fell off the table, solver explosion, ...)."""
 
 
 @dataclass
@@ -70,7 +67,10 @@ class World:
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setPhysicsEngineParameter(
-            fixedTimeStep=TIME_STEP_S, numSolverIterations=60, deterministicOverlappingPairs=1, physicsClientId=c
+            fixedTimeStep=TIME_STEP_S,
+            numSolverIterations=60,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
         )
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=TABLE_HALF, physicsClientId=c)
         vis = p.createVisualShape(
@@ -92,10 +92,8 @@ class World:
         self.client = None
 
     def __del__(self):  # pragma: no cover - interpreter shutdown order
-        try:
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:
-            pass
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):
@@ -106,7 +104,9 @@ class World:
         self.step(steps)
 
     # -- building ----------------------------------------------------------------------------------
-    def add_object(self, name: str, role: str, xy, yaw: float, scale: float, key: str | None = None) -> SimObject:
+    def add_object(
+        self, name: str, role: str, xy, yaw: float, scale: float, key: str | None = None
+    ) -> SimObject:
         key = key or self._free_key(name)
         obj = make_object(self.client, name, role, xy, yaw, scale, key)
         self.objects[key] = obj
@@ -183,7 +183,9 @@ class World:
         d = np.abs(pos[:2] - fx.center_m[:2])
         lo, _ = self.aabb(key)
         # Inside the walls and resting below the rim (it may stick out above it, as in a real bin).
-        return bool(np.all(d <= fx.inner_half_m[:2] + 0.005) and lo[2] < fx.center_m[2] + 2 * fx.inner_half_m[2])
+        return bool(
+            np.all(d <= fx.inner_half_m[:2] + 0.005) and lo[2] < fx.center_m[2] + 2 * fx.inner_half_m[2]
+        )
 
     def in_drawer(self, key: str) -> bool:
         if self.drawer is None or key not in self.objects:

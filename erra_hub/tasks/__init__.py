@@ -49,7 +49,9 @@ def resolve_task_ids(spec: str | list[str] | tuple[str, ...]) -> list[str]:
         elif item in TASK_IDS:
             out.append(item)
         else:
-            raise ValueError(f"unknown task id {item!r}; valid ids: {', '.join(TASK_IDS)} (or all/short/long/hybrid)")
+            raise ValueError(
+                f"unknown task id {item!r}; valid ids: {', '.join(TASK_IDS)} (or all/short/long/hybrid)"
+            )
     if not out:
         raise ValueError("no task selected")
     return list(dict.fromkeys(out))

@@ -114,8 +114,12 @@ class Task:
         key = self.slot_object
         return None if key is None else key.split("_")[0]
 
-    def instruction(self, world: World, rng: np.random.Generator | None = None, template: str | None = None) -> str:
-        t = template or (self.templates[0] if rng is None else self.templates[int(rng.integers(len(self.templates)))])
+    def instruction(
+        self, world: World, rng: np.random.Generator | None = None, template: str | None = None
+    ) -> str:
+        t = template or (
+            self.templates[0] if rng is None else self.templates[int(rng.integers(len(self.templates)))]
+        )
         name = self.slot_name(world)
         return t.format(obj=name) if "{obj}" in t else t
 

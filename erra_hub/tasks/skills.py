@@ -253,7 +253,9 @@ def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
 
     tcp = world.robot.tcp_position()
     yaw_now = world.robot.tcp_pose().yaw_rad
-    blade_pos = np.array(p.getLinkState(world.objects[knife].body, KNIFE_BLADE_LINK, physicsClientId=world.client)[4])
+    blade_pos = np.array(
+        p.getLinkState(world.objects[knife].body, KNIFE_BLADE_LINK, physicsClientId=world.client)[4]
+    )
     offset = blade_pos[:2] - tcp[:2]
     knife_dir = world.yaw(knife)
     obj = world.objects[target]

@@ -106,7 +106,9 @@ def test_async_vector_env():
 
     from erra_hub.envs import env_fn
 
-    venv = AsyncVectorEnv([env_fn("erra_hub/ErraSkill-v0", tasks="grasp_round") for _ in range(2)], context="spawn")
+    venv = AsyncVectorEnv(
+        [env_fn("erra_hub/ErraSkill-v0", tasks="grasp_round") for _ in range(2)], context="spawn"
+    )
     try:
         obs, info = venv.reset(seed=[1, 3])
         assert obs[OBS_DEPTH].shape == (2, 240, 320)

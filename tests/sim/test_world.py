@@ -86,14 +86,23 @@ def test_object_in_depth_is_closer_than_table(world):
 
 
 def test_bad_actions_raise_value_error(world):
-    for bad in ([0, 0, 0, 0], [0, 0, 0, 0, 2], [np.nan, 0, 0, 0, 0], [0.5, 0, 0, 0, 0], [-1, 0, 0, 0, 0], ["a"] * 5):
+    for bad in (
+        [0, 0, 0, 0],
+        [0, 0, 0, 0, 2],
+        [np.nan, 0, 0, 0, 0],
+        [0.5, 0, 0, 0, 0],
+        [-1, 0, 0, 0, 0],
+        ["a"] * 5,
+    ):
         with pytest.raises(ValueError):
             world.execute(np.array(bad))
 
 
 def test_object_off_the_table_is_detected(world):
     world.add_object("ball", "round", (0.5, 0.0), 0.0, 1.0, key="ball")
-    p.resetBasePositionAndOrientation(world.objects["ball"].body, [1.5, 0, 0.2], [0, 0, 0, 1], physicsClientId=world.client)
+    p.resetBasePositionAndOrientation(
+        world.objects["ball"].body, [1.5, 0, 0.2], [0, 0, 0, 1], physicsClientId=world.client
+    )
     world.settle(240)
     reason = world.check_physics()
     assert reason is not None and "fell off the table" in reason

@@ -49,8 +49,13 @@ def test_plan_is_state_dependent_for_drawer_task(world):
             break
     closed, item_c = plans[False]
     opened, item_o = plans[True]
-    assert closed == ["Open the drawer", f"Grasp the {item_c}", f"Place the {item_c} into the drawer",
-                      "Close the drawer", DONE]
+    assert closed == [
+        "Open the drawer",
+        f"Grasp the {item_c}",
+        f"Place the {item_c} into the drawer",
+        "Close the drawer",
+        DONE,
+    ]
     assert opened == [f"Grasp the {item_o}", f"Place the {item_o} into the drawer", "Close the drawer", DONE]
 
 
