@@ -225,3 +225,24 @@ def test_bad_config_values(tmp_path):
         with pytest.raises(ValueError):
             ppo_config(tmp_path, **kwargs)
     train  # noqa: B018  (the public entry point exists)
+
+
+def test_real_skill_env_plugs_in():
+    """ErraSkill-v0's spaces match the heads and the wrappers; one policy-driven primitive runs."""
+    cfg = ErraFineConfig(device="cpu", **TINY)
+    env = gym.make("erra_hub/ErraSkill-v0")
+    assert tuple(env.action_space.nvec) == cfg.action_nvec
+    env.close()
+    policy = ErraFinePolicy(cfg).eval()
+    venv = VecErraFineObservation(DummyVecEnv([make_skill_env("erra_hub/ErraSkill-v0")]), cfg)
+    try:
+        obs = venv.reset()
+        assert obs[DEPTH_OBS].shape == (1, 1, 60, 80) and (obs[TOKENS_OBS] > 1).any()
+        sb3 = ErraFineActorCriticPolicy(
+            venv.observation_space, venv.action_space, lambda _: 1e-4, network=policy.model
+        )
+        action, _ = sb3.predict(obs, deterministic=True)
+        _, reward, _, infos = venv.step(action)
+        assert np.isfinite(reward).all() and "is_success" in infos[0]
+    finally:
+        venv.close()

@@ -1,0 +1,219 @@
+"""Benchmark of the ``erra_fine`` policy on ``erra_hub/ErraSkill-v0`` (issue 5's acceptance numbers).
+
+    python benchmarks/bench_fine.py --policy outputs/erra_fine_ppo/checkpoints/last/pretrained_model \
+        --episodes-per-skill 20 --out outputs/bench_fine
+
+1. Per-skill success on test seeds (odd, ``erra_hub.seeds``): every test seed's skill episode is run
+   twice from the same start state, once by the scripted oracle (``info["oracle_action"]``) and
+   once by the policy (``act``, deterministic); grouped by action-language template.
+2. Throughput: env-steps/s of the training stack (``SubprocVecEnv`` + ``VecErraFineObservation``)
+   driven by the policy with 1 and 2 worker processes in the same run, and the share of a vector
+   step spent in the policy's forward pass.
+3. ``act`` latency on CPU (batch 1, one thread): p50 / p90.
+
+Writes ``<out>/bench_fine.json`` and ``<out>/bench_fine.md``. Without ``--policy`` only the oracle
+column (and an untrained policy for throughput and latency) is measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import erra_hub  # noqa: F401  (registers the envs)
+from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+from erra_hub.seeds import episode_seed
+from erra_hub.tasks.language import TEMPLATES, Skill, parse_step
+
+ENV_ID = "erra_hub/ErraSkill-v0"
+SKILLS = [s for s in Skill if s != Skill.DONE]
+
+
+def load_policy(path: str | None) -> ErraFinePolicy:
+    if path is None:
+        torch.manual_seed(0)
+        return ErraFinePolicy(ErraFineConfig(device="cpu")).eval()
+    from lerobot.configs import PreTrainedConfig
+
+    cfg = PreTrainedConfig.from_pretrained(path)
+    cfg.device = "cpu"
+    return ErraFinePolicy.from_pretrained(path, config=cfg).eval()
+
+
+def run_skill(env: gym.Env, seed: int, policy: ErraFinePolicy | None) -> tuple[str, bool, float]:
+    """One skill episode from test seed ``seed``; ``policy=None`` runs the oracle. Returns (text, success, return)."""
+    obs, info = env.reset(seed=seed)
+    text, done, ret = info["action_language"], False, 0.0
+    while not done:
+        if policy is None:
+            action = info["oracle_action"]
+        else:
+            action = policy.act(obs["depth"][None], [obs["action_language"]], obs["tactile"])[0]
+        obs, reward, term, trunc, info = env.step(action)
+        ret += float(reward)
+        done = term or trunc
+    return text, bool(info["is_success"]), ret
+
+
+def per_skill_success(
+    policy: ErraFinePolicy | None, n_per_skill: int, max_seeds: int, env_kwargs: dict
+) -> dict:
+    env = gym.make(ENV_ID, **env_kwargs)
+    rows: dict[str, dict] = defaultdict(lambda: {"n": 0, "oracle": 0, "policy": 0, "policy_return": 0.0})
+    t0 = time.perf_counter()
+    for i in range(max_seeds):
+        seed = episode_seed("test", i)
+        text, ok_oracle, _ = run_skill(env, seed, None)
+        skill = parse_step(text).skill.value
+        row = rows[skill]
+        if row["n"] >= n_per_skill:
+            continue
+        row["n"] += 1
+        row["oracle"] += ok_oracle
+        if policy is not None:
+            _, ok, ret = run_skill(env, seed, policy)
+            row["policy"] += ok
+            row["policy_return"] += ret
+        if all(rows[s.value]["n"] >= n_per_skill for s in SKILLS):
+            break
+    env.close()
+    out = {}
+    for s in SKILLS:
+        r = rows[s.value]
+        n = max(r["n"], 1)
+        out[s.value] = {
+            "template": TEMPLATES[s],
+            "n": r["n"],
+            "oracle_success": r["oracle"] / n,
+            "policy_success": r["policy"] / n if policy is not None else None,
+            "policy_mean_return": r["policy_return"] / n if policy is not None else None,
+        }
+    return {"skills": out, "seeds_used": i + 1, "wall_s": time.perf_counter() - t0}
+
+
+def throughput(policy: ErraFinePolicy, workers: int, steps: int, env_kwargs: dict) -> dict:
+    """Env-steps/s of the PPO rollout stack driven by ``policy`` with ``workers`` processes."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from erra_hub.rl.vec_obs import DEPTH_OBS, TACTILE_OBS, TOKENS_OBS, VecErraFineObservation
+    from erra_hub.rl.wrappers import make_skill_env
+
+    thunks = [
+        make_skill_env(ENV_ID, env_kwargs, rank=i, n_workers=workers, first_index=10**6)
+        for i in range(workers)
+    ]
+    venv = VecErraFineObservation(SubprocVecEnv(thunks), policy.config)
+    obs = venv.reset()
+    net = policy.model
+    t_policy, n = 0.0, 0
+    t0 = time.perf_counter()
+    while n < steps:
+        tp = time.perf_counter()
+        with torch.no_grad():
+            out = net(
+                torch.from_numpy(obs[DEPTH_OBS]),
+                torch.from_numpy(obs[TOKENS_OBS]),
+                torch.from_numpy(obs[TACTILE_OBS]),
+            )
+            actions = torch.stack([lg.argmax(1) for lg in net.split_logits(out.logits)], 1).numpy()
+        t_policy += time.perf_counter() - tp
+        obs, _, _, _ = venv.step(actions)
+        n += workers
+    wall = time.perf_counter() - t0
+    venv.close()
+    return {
+        "workers": workers,
+        "env_steps": n,
+        "wall_s": wall,
+        "env_steps_per_s": n / wall,
+        "policy_share": t_policy / wall,
+    }
+
+
+def act_latency(policy: ErraFinePolicy, n: int = 200) -> dict:
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=episode_seed("test", 0))
+    env.close()
+    depth, text, tactile = obs["depth"][None], [obs["action_language"]], obs["tactile"]
+    for _ in range(10):
+        policy.act(depth, text, tactile)
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        policy.act(depth, text, tactile)
+        ts.append(time.perf_counter() - t)
+    return {"p50_ms": 1e3 * float(np.median(ts)), "p90_ms": 1e3 * float(np.percentile(ts, 90)), "calls": n}
+
+
+def markdown(report: dict) -> str:
+    lines = ["# erra_fine on ErraSkill-v0 (test seeds)", ""]
+    if "success" in report:
+        lines += ["| skill | template | n | oracle | policy | policy / oracle |", "|---|---|---|---|---|---|"]
+        pol_rates = []
+        for skill, r in report["success"]["skills"].items():
+            p = r["policy_success"]
+            ratio = "-" if p is None or r["oracle_success"] == 0 else f"{p / r['oracle_success']:.2f}"
+            pol = "-" if p is None else f"{p:.2f}"
+            lines.append(
+                f"| {skill} | {r['template']} | {r['n']} | {r['oracle_success']:.2f} | {pol} | {ratio} |"
+            )
+            if p is not None:
+                pol_rates.append(p)
+        if pol_rates:
+            lines += ["", f"Mean policy success over skills: {np.mean(pol_rates):.3f}"]
+    if "throughput" in report:
+        lines += ["", "| workers | env-steps/s | policy share of step time |", "|---|---|---|"]
+        for t in report["throughput"]["runs"]:
+            lines.append(f"| {t['workers']} | {t['env_steps_per_s']:.1f} | {t['policy_share']:.1%} |")
+        lines.append(f"\nSpeed-up 2 vs 1 workers: {report['throughput']['speedup']:.2f}x")
+    if "latency" in report:
+        lat = report["latency"]
+        lines.append(
+            f"\n`act` latency (CPU, batch 1, 1 thread): p50 {lat['p50_ms']:.2f} ms, p90 {lat['p90_ms']:.2f} ms"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", default=None, help="erra_fine checkpoint (pretrained_model dir or repo id)")
+    ap.add_argument("--episodes-per-skill", type=int, default=20)
+    ap.add_argument("--max-seeds", type=int, default=2000)
+    ap.add_argument("--throughput-steps", type=int, default=120, help="env steps per worker count")
+    ap.add_argument("--skip-success", action="store_true")
+    ap.add_argument("--skip-throughput", action="store_true")
+    ap.add_argument("--env-kwargs", type=json.loads, default={})
+    ap.add_argument("--out", default="outputs/bench_fine")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    policy = load_policy(args.policy)
+    report: dict = {"policy": args.policy}
+    report["latency"] = act_latency(policy)
+    if not args.skip_throughput:
+        runs = [throughput(policy, w, args.throughput_steps, args.env_kwargs) for w in (1, 2)]
+        report["throughput"] = {
+            "runs": runs,
+            "speedup": runs[1]["env_steps_per_s"] / runs[0]["env_steps_per_s"],
+        }
+    if not args.skip_success:
+        report["success"] = per_skill_success(
+            policy if args.policy else None, args.episodes_per_skill, args.max_seeds, args.env_kwargs
+        )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_fine.json").write_text(json.dumps(report, indent=2))
+    (out / "bench_fine.md").write_text(markdown(report))
+    print(markdown(report))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
