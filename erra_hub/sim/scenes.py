@@ -255,3 +255,18 @@ def build_scene(world: World, scene_id: str, rng: np.random.Generator, **options
         spec.knife = _place_knife(world, placer, rng)
     world.settle(60)
     return spec
+
+
+def add_object_on_free_spot(world: World, rng: np.random.Generator, name: str, role: str) -> str:
+    """Puts a new object on a free spot of the table (a person adding an object mid-episode)."""
+    regions = FREE_DRAWER if world.drawer is not None else FREE_NO_DRAWER
+    placer = _Placer(rng, regions)
+    for rect in world.keepout:
+        placer.reserve_rect(rect)
+    for key, obj in world.objects.items():
+        lo, hi = world.aabb(key)
+        c = (lo[:2] + hi[:2]) / 2
+        placer.reserve(c, 0.0, float(np.max(hi[:2] - lo[:2])) / 2)
+    key = _place(world, placer, rng, name, role)
+    world.settle(60)
+    return key

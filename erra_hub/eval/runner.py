@@ -1,0 +1,316 @@
+"""Parallel, resumable closed-loop evaluation (the engine behind ``erra-eval``)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+from tqdm import tqdm
+
+from erra_hub.eval.instructions import SPLITS, InstructionFile
+from erra_hub.eval.perturbations import PERTURBATIONS, HumanAdd
+from erra_hub.eval.report import build_report, write_report
+from erra_hub.seeds import episode_seed
+from erra_hub.tasks import FAMILIES
+
+AGENTS = ("erra", "infer_all")
+MAX_ATTEMPTS = 2  # a trial whose worker crashed is retried once, then counted as a failure
+
+
+@dataclass
+class EvalConfig:
+    coarse: str = "oracle"
+    fine: str = "oracle"
+    agent: str = "erra"
+    tasks: tuple[str, ...] = ()
+    trials_per_task: int = 500
+    split: str = "seen"
+    instructions: str | None = None
+    perturbation: str = "none"
+    slip_p: float = 0.2
+    workers: int = 2
+    seed_start: int = 0
+    out: str = "outputs/eval"
+    device: str = "cpu"
+
+    def validate(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(f"unknown agent {self.agent!r}; valid: {AGENTS}")
+        if self.split not in SPLITS:
+            raise ValueError(f"unknown split {self.split!r}; valid: {SPLITS}")
+        if self.perturbation not in PERTURBATIONS:
+            raise ValueError(f"unknown perturbation {self.perturbation!r}; valid: {PERTURBATIONS}")
+        if self.trials_per_task < 1:
+            raise ValueError(f"--trials-per-task must be >= 1, got {self.trials_per_task}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.seed_start < 0:
+            raise ValueError(f"--seed-start must be >= 0, got {self.seed_start}")
+        if self.instructions is not None:
+            InstructionFile.load(self.instructions)
+
+    def identity(self) -> dict:
+        """What must match for a run in the same --out directory to be resumed."""
+        d = asdict(self)
+        for k in ("workers", "out", "device", "trials_per_task"):
+            d.pop(k)
+        if self.instructions:
+            d["instructions_sha1"] = hashlib.sha1(Path(self.instructions).read_bytes()).hexdigest()
+        d["tasks"] = list(self.tasks)
+        return d
+
+
+# ------------------------------------------------------------------------------------------------
+# Loading the two sides (checked before any episode runs)
+# ------------------------------------------------------------------------------------------------
+def _load_policy(spec: str, expected: str, device: str):
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import erra_hub.policies  # noqa: F401  (registers the policy types)
+
+    try:
+        cfg = PreTrainedConfig.from_pretrained(spec)
+    except Exception as e:
+        raise ValueError(f"cannot load a policy config from {spec!r}: {e}") from None
+    if cfg.type != expected:
+        raise ValueError(f"{spec!r} is an {cfg.type!r} checkpoint, but an {expected!r} policy is needed here")
+    cfg.device = device
+    if expected == "erra_coarse":
+        from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
+
+        return ErraCoarsePolicy.from_pretrained(spec, config=cfg)
+    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+
+    return ErraFinePolicy.from_pretrained(spec, config=cfg)
+
+
+def load_sides(cfg: EvalConfig):
+    """(planner, fine executor, info) for the config; raises ValueError on mismatched checkpoints."""
+    from erra_hub.eval.agents import OraclePlanner, OracleSkills, PolicyPlanner, PolicySkills
+
+    info = {"variant": "full"}
+    if cfg.coarse == "oracle":
+        planner = OraclePlanner()
+    else:
+        policy = _load_policy(cfg.coarse, "erra_coarse", cfg.device)
+        mode = policy.config.plan_mode
+        if cfg.agent == "infer_all" and mode != "infer_all":
+            raise ValueError(
+                f"--agent infer_all needs a planner trained with plan_mode=infer_all; {cfg.coarse!r} has {mode!r}"
+            )
+        if cfg.agent == "erra" and mode != "next_step":
+            raise ValueError(f"--agent erra needs a next_step planner; {cfg.coarse!r} has plan_mode={mode!r}")
+        if not policy.config.use_tactile:
+            info["variant"] = "no_touch"
+        planner = PolicyPlanner(policy, cfg.coarse)
+    fine = (
+        OracleSkills()
+        if cfg.fine == "oracle"
+        else PolicySkills(_load_policy(cfg.fine, "erra_fine", cfg.device), cfg.fine)
+    )
+    return planner, fine, info
+
+
+# ------------------------------------------------------------------------------------------------
+# Worker side
+# ------------------------------------------------------------------------------------------------
+_STATE: dict = {}
+
+
+def _init_worker(cfg: EvalConfig) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from erra_hub.sim.world import World
+
+    planner, fine, _ = load_sides(cfg)
+    _STATE.update(
+        cfg=cfg,
+        planner=planner,
+        fine=fine,
+        world=World(),
+        user_file=InstructionFile.load(cfg.instructions) if cfg.instructions else None,
+    )
+
+
+def run_trial(task_id: str, seed: int) -> dict:
+    """Both measurements of one trial: plan success (oracle skills) and task success (the fine side)."""
+    from erra_hub.envs.episode import Episode
+    from erra_hub.eval.agents import ErraAgent, InferAllAgent, OracleSkills
+    from erra_hub.eval.instructions import make_instruction
+    from erra_hub.eval.perturbations import make_perturbation
+
+    cfg: EvalConfig = _STATE["cfg"]
+    world, planner, fine = _STATE["world"], _STATE["planner"], _STATE["fine"]
+    agent_cls = ErraAgent if cfg.agent == "erra" else InferAllAgent
+    t0 = time.perf_counter()
+    results = []
+    for executor, stop in ((OracleSkills(), True), (fine, False)):
+        ep = Episode(world, task_id, seed)
+        instruction = make_instruction(
+            cfg.split, ep.instruction, task_id, ep.task.slot_name(world), seed, _STATE["user_file"]
+        )
+        pert = make_perturbation(cfg.perturbation, seed, task_id, cfg.slip_p)
+        results.append(agent_cls(planner, executor, stop_at_first_mistake=stop).run(ep, instruction, pert))
+    plan_r, task_r = results
+    return {
+        "task_id": task_id,
+        "family": FAMILIES[task_id],
+        "seed": seed,
+        "instruction": instruction,
+        "plan_success": plan_r.plan_correct,
+        "task_success": task_r.success,
+        "plan_steps": plan_r.steps,
+        "steps": task_r.steps,
+        "oracle_steps": task_r.oracle_steps,
+        "decisions": len(task_r.steps),
+        "primitives": task_r.primitives,
+        "events": task_r.events,
+        "plan_events": plan_r.events,
+        "failure": task_r.failure,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _safe_trial(item: tuple[str, int]) -> dict:
+    try:
+        return run_trial(*item)
+    except Exception as e:  # a crashing trial is a failed trial with its reason; the run goes on
+        return {
+            "task_id": item[0],
+            "family": FAMILIES[item[0]],
+            "seed": item[1],
+            "plan_success": False,
+            "task_success": False,
+            "decisions": 0,
+            "primitives": 0,
+            "events": [],
+            "wall_s": 0.0,
+            "failure": f"{type(e).__name__}: {e}",
+        }
+
+
+# ------------------------------------------------------------------------------------------------
+# Driver
+# ------------------------------------------------------------------------------------------------
+def _read_ledger(path: Path) -> list[dict]:
+    rows = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:  # a line cut by a kill: its trial runs again
+                continue
+    return rows
+
+
+def evaluate(cfg: EvalConfig) -> dict:
+    cfg.validate()
+    _, _, side_info = load_sides(cfg)  # fail fast on bad checkpoints, before any episode
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ident_path = out / "run_config.json"
+    ident = cfg.identity()
+    if ident_path.exists() and json.loads(ident_path.read_text()) != ident:
+        raise ValueError(f"{out} holds a different evaluation run ({ident_path}); use another --out")
+    ident_path.write_text(json.dumps(ident, indent=2))
+    ledger = out / "trials.jsonl"
+    done = {(r["task_id"], r["seed"]): r for r in _read_ledger(ledger)}
+    items = [
+        (t, episode_seed("test", cfg.seed_start + i)) for t in cfg.tasks for i in range(cfg.trials_per_task)
+    ]
+    if cfg.perturbation == "human_add":
+        items = [it for it in items if HumanAdd.applies_to(it[0])]
+        if not items:
+            raise ValueError("human_add applies to tasks with trash or round objects; none selected")
+    todo = [it for it in items if it not in done]
+    bar = tqdm(
+        total=len(items),
+        initial=len(items) - len(todo),
+        desc=f"eval {cfg.agent}",
+        unit="trial",
+        dynamic_ncols=True,
+    )
+    with ledger.open("a") as f:
+
+        def record(row: dict) -> None:
+            done[(row["task_id"], row["seed"])] = row
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+            bar.update()
+
+        if cfg.workers == 1:
+            _init_worker(cfg)
+            for it in todo:
+                record(_safe_trial(it))
+        else:
+            _run_pool(cfg, todo, record)
+    bar.close()
+    rows = [done[it] for it in items if it in done]
+    meta = {
+        "agent": cfg.agent,
+        "coarse": cfg.coarse,
+        "fine": cfg.fine,
+        "split": cfg.split,
+        "instructions_file": cfg.instructions,
+        "perturbation": cfg.perturbation,
+        "slip_p": cfg.slip_p if cfg.perturbation == "slip" else None,
+        "trials_per_task": cfg.trials_per_task,
+        "seed_start": cfg.seed_start,
+        **({} if cfg.coarse == "oracle" else side_info),
+    }
+    report = build_report(rows, meta)
+    write_report(out, report)
+    return report
+
+
+def _run_pool(cfg: EvalConfig, todo: list[tuple[str, int]], record) -> None:
+    attempts: dict[tuple[str, int], int] = {}
+    pending = list(todo)
+    while pending:
+        with ProcessPoolExecutor(
+            cfg.workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(cfg,)
+        ) as pool:
+            futures = {pool.submit(_safe_trial, it): it for it in pending}
+            pending = []
+            recorded: set = set()
+            try:
+                remaining = set(futures)
+                while remaining:
+                    finished, remaining = wait(remaining, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        record(fut.result())
+                        recorded.add(fut)
+            except BrokenProcessPool:  # a worker died (e.g. a native crash): restart, retry once
+                for fut, it in futures.items():
+                    if fut in recorded:
+                        continue
+                    if fut.done() and not fut.cancelled() and fut.exception() is None:
+                        record(fut.result())
+                        continue
+                    attempts[it] = attempts.get(it, 0) + 1
+                    if attempts[it] >= MAX_ATTEMPTS:
+                        record(
+                            {
+                                "task_id": it[0],
+                                "family": FAMILIES[it[0]],
+                                "seed": it[1],
+                                "plan_success": False,
+                                "task_success": False,
+                                "decisions": 0,
+                                "primitives": 0,
+                                "events": [],
+                                "wall_s": 0.0,
+                                "failure": "worker crashed twice",
+                            }
+                        )
+                    else:
+                        pending.append(it)
