@@ -1,0 +1,180 @@
+"""Writing and committing one part (a worker's unit of work).
+
+Crash safety: a part is written into ``parts/.tmp-<part>-<pid>/`` and becomes visible only through
+``os.rename`` to ``parts/<part>/`` after both datasets are finalized and ``part.json`` is written
+(last). A process killed at any moment, inside ``save_episode`` or ``finalize`` included, leaves at
+most a temporary directory, which a resumed run deletes and writes again from the same seeds. A
+committed part is never modified afterwards, so every finished episode stays loadable.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from erra_hub.constants import FPS, ROBOT_TYPE
+from erra_hub.datasets.features import COARSE, ROLLOUTS, features_for
+from erra_hub.datasets.recorder import RecordedEpisode, record_episode
+from erra_hub.datasets.spec import PART_FILE, GenerationSpec, Layout, Part
+from erra_hub.sim.world import World
+
+TMP_PREFIX = ".tmp-"
+
+
+@dataclass
+class EpisodeDone:
+    """Progress message from a worker: one episode finished."""
+
+    part: int
+    task_id: str
+    seed: int
+    success: bool
+    pairs: int
+    frames: int
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _keep(kind: str, rec: RecordedEpisode, spec: GenerationSpec) -> bool:
+    frames = rec.coarse if kind == COARSE else rec.rollouts
+    if not frames:
+        return False
+    if kind == ROLLOUTS:
+        return rec.success or spec.keep_failures
+    # Coarse pairs are kept from every episode: each label is the oracle's answer for the state it was
+    # recorded in, and the states after a failed skill are exactly the recovery cases the planner needs.
+    return True
+
+
+def _episode_entry(rec: RecordedEpisode, episode: int) -> dict:
+    return {
+        "task_id": rec.task_id,
+        "episode": episode,  # index within the task (seed = episode_seed(split, seed_start + episode))
+        "seed": rec.seed,
+        "split": rec.split,
+        "family": rec.family,
+        "scene_id": rec.scene_id,
+        "instruction": rec.instruction,
+        "success": rec.success,
+        "failure": rec.failure,
+        "steps": rec.steps,
+        "pairs": len(rec.coarse),
+        "frames": len(rec.rollouts),
+    }
+
+
+def clean_stale(layout: Layout, parts: list[Part]) -> int:
+    """Deletes temporary directories of ``parts`` left by killed runs; returns how many."""
+    if not layout.parts.is_dir():
+        return 0
+    names = {p.name for p in parts}
+    n = 0
+    for d in layout.parts.iterdir():
+        if d.name.startswith(TMP_PREFIX) and d.name[len(TMP_PREFIX) :].rsplit("-", 1)[0] in names:
+            shutil.rmtree(d, ignore_errors=True)
+            n += 1
+    return n
+
+
+def write_part(
+    world: World,
+    spec: GenerationSpec,
+    layout: Layout,
+    part: Part,
+    on_episode: Callable[[EpisodeDone], None] | None = None,
+    record: Callable[[World, str, int], RecordedEpisode] = record_episode,
+) -> dict:
+    """Generates every episode of ``part`` into its own dataset(s) and commits them atomically.
+
+    Returns the part's ledger (``part.json``). If another process committed the same part first, its
+    copy is kept and this one is discarded (both hold the same seeded episodes).
+    """
+    import datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    datasets.disable_progress_bars()
+    t0 = time.perf_counter()
+    tmp = layout.parts / f"{TMP_PREFIX}{part.name}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    writers: dict[str, LeRobotDataset] = {}
+    entries: list[dict] = []
+    counts = {k: {"episodes": 0, "frames": 0} for k in spec.kinds}
+    try:
+        for kind in spec.kinds:
+            writers[kind] = LeRobotDataset.create(
+                f"{spec.repo_id(kind)}-{part.name}",
+                fps=FPS,
+                features=features_for(kind),
+                root=tmp / kind,
+                robot_type=ROBOT_TYPE,
+                use_videos=False,
+                video_backend="pyav",  # nothing is decoded (image features); skips the torchcodec probe
+            )
+        for episode in range(part.start, part.stop):
+            seed = spec.seed(episode)
+            try:
+                rec = record(world, part.task_id, seed)
+            except Exception as e:  # a crashed episode is recorded with its reason, never kept
+                rec = RecordedEpisode(
+                    part.task_id, seed, spec.split, failure=f"error: {type(e).__name__}: {e}"
+                )
+            entry = _episode_entry(rec, episode)
+            for kind, ds in writers.items():
+                entry[f"{kind}_episode"] = None
+                if not _keep(kind, rec, spec):
+                    continue
+                frames = rec.coarse if kind == COARSE else rec.rollouts
+                for frame in frames:
+                    ds.add_frame(frame)
+                ds.save_episode()
+                entry[f"{kind}_episode"] = counts[kind]["episodes"]
+                counts[kind]["episodes"] += 1
+                counts[kind]["frames"] += len(frames)
+            entries.append(entry)
+            if on_episode is not None:
+                on_episode(
+                    EpisodeDone(
+                        part.index, part.task_id, seed, rec.success, len(rec.coarse), len(rec.rollouts)
+                    )
+                )
+    finally:
+        errors = []
+        for ds in writers.values():
+            try:
+                ds.finalize()
+            except Exception as e:  # keep finalizing the others; the first error is raised below
+                errors.append(e)
+        if errors and not isinstance(errors[0], KeyboardInterrupt):
+            raise errors[0]
+    ledger = {
+        "part": part.to_dict(),
+        "episodes": entries,
+        "counts": counts,
+        "wall_s": time.perf_counter() - t0,
+        "pid": os.getpid(),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # kB on Linux
+    }
+    _write_json_atomic(tmp / PART_FILE, ledger)
+    try:
+        os.rename(tmp, layout.part_dir(part))
+    except OSError:
+        if not layout.is_committed(part):
+            raise
+        shutil.rmtree(tmp, ignore_errors=True)  # committed meanwhile by another process
+        return layout.read_part(part)
+    return ledger

@@ -1,0 +1,118 @@
+"""Records one oracle task episode as LeRobot frames: a coarse pair per decision, a rollout frame per
+primitive. The loop itself is ``erra_hub.eval.oracle.run_oracle_episode`` (the same one ``erra-oracle``
+measures); this module only listens to its hooks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from erra_hub.constants import (
+    ACTION_KEY,
+    ACTION_LANGUAGE_KEY,
+    DEPTH_KEY,
+    FAMILY_KEY,
+    NEXT_STEP_KEY,
+    PLAN_KEY,
+    SCENE_KEY,
+    SEED_KEY,
+    SPLIT_KEY,
+    STATE_KEY,
+    TARGET_POSE_KEY,
+    TASK_ID_KEY,
+)
+from erra_hub.datasets.features import (
+    DONE_KEY,
+    EPISODE_SUCCESS_KEY,
+    PRIMITIVE_INDEX_KEY,
+    REWARD_KEY,
+    SUCCESS_KEY,
+    depth_to_mm,
+)
+from erra_hub.envs.episode import Episode, Observation
+from erra_hub.eval.oracle import OracleEpisode, run_oracle_episode
+from erra_hub.seeds import split_of_seed
+from erra_hub.sim.world import PrimitiveResult, World
+from erra_hub.tasks.actions import action_to_pose
+from erra_hub.tasks.language import join_plan
+from erra_hub.tasks.skills import SkillContext
+
+
+@dataclass
+class RecordedEpisode:
+    """One oracle episode as frames for both datasets (``frame["task"]`` is the instruction)."""
+
+    task_id: str
+    seed: int
+    split: str
+    family: str = ""
+    scene_id: str = ""
+    instruction: str = ""
+    success: bool = False
+    failure: str | None = None  # physics break reason, or the exception of a crashed episode
+    coarse: list[dict] = field(default_factory=list)
+    rollouts: list[dict] = field(default_factory=list)
+    oracle: OracleEpisode | None = None
+
+    @property
+    def steps(self) -> list[str]:
+        return [f[NEXT_STEP_KEY] for f in self.coarse]
+
+
+def _base_frame(ep: Episode, obs: Observation, split: str) -> dict:
+    return {
+        DEPTH_KEY: depth_to_mm(obs.depth_m),
+        STATE_KEY: np.array([obs.tactile], dtype=np.float32),
+        TASK_ID_KEY: ep.task_id,
+        FAMILY_KEY: ep.family,
+        SCENE_KEY: ep.scene_id,
+        SPLIT_KEY: split,
+        SEED_KEY: np.array([ep.seed], dtype=np.int64),
+        "task": ep.instruction,
+    }
+
+
+def record_episode(world: World, task_id: str, seed: int) -> RecordedEpisode:
+    """Runs the oracle loop on a fresh seeded episode and returns its frames.
+
+    The observation of a decision is the one after the previous primitive (the loop renders once per
+    primitive); a rollout frame holds the observation *before* its primitive.
+    """
+    split = split_of_seed(seed)
+    rec = RecordedEpisode(task_id, int(seed), split)
+
+    def on_decision(ep: Episode, obs: Observation, next_step: str, plan: list[str]) -> None:
+        if not rec.coarse:
+            rec.family, rec.scene_id, rec.instruction = ep.family, ep.scene_id, ep.instruction
+        frame = _base_frame(ep, obs, split)
+        frame[NEXT_STEP_KEY] = next_step
+        frame[PLAN_KEY] = join_plan(plan)
+        rec.coarse.append(frame)
+
+    def on_primitive(
+        ep: Episode,
+        obs: Observation,
+        ctx: SkillContext,
+        k: int,
+        action: np.ndarray,
+        result: PrimitiveResult,
+        skill_done: bool,
+        skill_success: bool,
+    ) -> None:
+        frame = _base_frame(ep, obs, split)
+        frame[ACTION_LANGUAGE_KEY] = ctx.step.text
+        frame[ACTION_KEY] = np.asarray(action).astype(np.float32)
+        frame[TARGET_POSE_KEY] = action_to_pose(action).as_array()
+        frame[REWARD_KEY] = np.array([float(skill_success)], dtype=np.float32)
+        frame[DONE_KEY] = np.array([skill_done], dtype=bool)
+        frame[SUCCESS_KEY] = np.array([skill_success], dtype=bool)
+        frame[PRIMITIVE_INDEX_KEY] = np.array([k], dtype=np.int64)
+        rec.rollouts.append(frame)
+
+    rec.oracle = run_oracle_episode(world, task_id, seed, on_decision=on_decision, on_primitive=on_primitive)
+    rec.success, rec.failure = rec.oracle.success, rec.oracle.failure
+    for frame in (*rec.coarse, *rec.rollouts):
+        frame[EPISODE_SUCCESS_KEY] = np.array([rec.success], dtype=bool)
+    return rec
