@@ -161,6 +161,8 @@ class GenerateSummary:
     peak_worker_rss_mb: float = 0.0
     parts_written: int = 0
     parts_skipped: int = 0  # already committed (resume)
+    busy_s: float = 0.0  # summed time workers spent inside parts (simulation + writing)
+    steady_s: float = 0.0  # first part start to last part end (excludes worker start-up and merge)
     datasets: dict[str, KindSummary] = field(default_factory=dict)
     per_task: dict[str, dict] = field(default_factory=dict)
 
@@ -293,6 +295,7 @@ class _Progress:
             dynamic_ncols=True,
             disable=not enabled,
             smoothing=0.05,
+            mininterval=0.5,
         )
         self.pairs = self.frames = self.ok = self.n = 0
 
@@ -438,6 +441,8 @@ def _generate_parts(
     clean_stale(layout, mine)
     todo = [p for p in mine if not layout.is_committed(p)]
     summary.parts_skipped = len(mine) - len(todo)
+    if not todo:
+        return
     done_eps = sum(p.num_episodes for p in mine if p not in todo)
     shard = f" shard {cfg.shard_index}/{cfg.num_shards}" if cfg.num_shards > 1 else ""
     progress = _Progress(
@@ -464,6 +469,11 @@ def _generate_parts(
     summary.parts_written = len(ledgers)
     summary.peak_worker_rss_mb = peak
     summary.per_task = _per_task(ledgers)
+    if ledgers:
+        summary.busy_s = sum(led["wall_s"] for led in ledgers)
+        summary.steady_s = max(led["finished_unix"] for led in ledgers) - min(
+            led["started_unix"] for led in ledgers
+        )
     for t in summary.per_task.values():
         summary.episodes_run += t["episodes"]
         summary.pairs_run += t["pairs"]
@@ -475,7 +485,8 @@ def format_summary(cfg: GenerateConfig, summary: GenerateSummary) -> str:
     lines = []
     if summary.per_task:
         lines.append(f"{'task':30s} {'eps':>5s} {'success':>8s} {'pairs':>6s} {'frames':>7s}")
-        for task, t in summary.per_task.items():
+        order = cfg.spec().task_ids
+        for task, t in sorted(summary.per_task.items(), key=lambda kv: order.index(kv[0])):
             lines.append(
                 f"{task:30s} {t['episodes']:5d} {100 * t['success'] / t['episodes']:7.1f}% {t['pairs']:6d} "
                 f"{t['frames']:7d}"

@@ -106,7 +106,7 @@ def write_part(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     datasets.disable_progress_bars()
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), time.time()
     tmp = layout.parts / f"{TMP_PREFIX}{part.name}-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -166,6 +166,8 @@ def write_part(
         "episodes": entries,
         "counts": counts,
         "wall_s": time.perf_counter() - t0,
+        "started_unix": started,
+        "finished_unix": time.time(),
         "pid": os.getpid(),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # kB on Linux
     }

@@ -47,9 +47,10 @@ def parse_config(argv: list[str]):
 
     try:
         return draccus.parse(GenerateConfig, args=normalize_argv(argv))
-    except (ParsingError, DecodingError) as e:
-        cause = e.__cause__ or e.__context__ or e
-        raise ValueError(str(cause)) from e
+    except DecodingError as e:  # a value of the wrong type: draccus names the field
+        raise ValueError(str(e)) from e
+    except ParsingError as e:  # GenerateConfig.__post_init__ rejected a value
+        raise ValueError(str(e.__cause__ or e.__context__ or e)) from e
 
 
 def main(argv: list[str] | None = None) -> int:
