@@ -22,8 +22,9 @@ from erra_hub.viz.logger import DEPTH_FORMATS, VizSink
 def _add_sink_args(ap: argparse.ArgumentParser) -> None:
     g = ap.add_argument_group("where the recording goes (at least one)")
     g.add_argument("--save", type=Path, default=None, metavar="OUT.rrd", help="write an .rrd file (headless)")
-    g.add_argument("--spawn", action="store_true", help="open the native Rerun viewer")
-    g.add_argument("--serve", action="store_true", help="serve the web viewer until Ctrl-C")
+    live = g.add_mutually_exclusive_group()
+    live.add_argument("--spawn", action="store_true", help="open the native Rerun viewer")
+    live.add_argument("--serve", action="store_true", help="serve the web viewer until Ctrl-C")
     g.add_argument("--grpc-port", type=int, default=9876)
     g.add_argument("--web-port", type=int, default=9090)
     g.add_argument("--open-browser", action="store_true", help="with --serve: open a browser tab")

@@ -84,6 +84,10 @@ class VizSink:
             raise ValueError(
                 "VizSink needs a destination: save=PATH.rrd, spawn=True, serve=True or connect=URL"
             )
+        if self.spawn and self.serve:
+            raise ValueError(
+                "spawn and serve both listen on grpc_port: choose one (a spawned viewer serves too)"
+            )
         if self.save is not None and Path(self.save).suffix != ".rrd":
             raise ValueError(f"save must be a .rrd path, got {self.save!r}")
 
