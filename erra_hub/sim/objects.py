@@ -186,7 +186,7 @@ def make_object(client: int, name: str, role: str, xy, yaw: float, scale: float,
         vis = p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=h, rgbaColor=rgba, physicsClientId=client)
         mass, width, height, z0 = 0.08 if name == "cosmetic" else 0.12, 2 * r, h, h / 2
     elif name == "bottle":
-        r, h, rn, hn = 0.024 * s, 0.10 * s, 0.012 * s, 0.03 * s
+        r, h, rn, hn = 0.024 * s, 0.09 * s, 0.012 * s, 0.025 * s
         col = p.createCollisionShapeArray(
             [p.GEOM_CYLINDER, p.GEOM_CYLINDER],
             radii=[r, rn],

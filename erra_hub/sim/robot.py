@@ -118,7 +118,8 @@ class PandaRobot:
 
     # -- control -----------------------------------------------------------------------------------
     def _ik(self, position_m: np.ndarray, yaw_rad: float) -> list[float]:
-        rest = [p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in ARM_JOINTS]
+        # The null space pulls towards the home posture (not the current one), so the arm cannot drift
+        # into a folded configuration over a long episode.
         q = p.calculateInverseKinematics(
             self.body,
             TCP_LINK,
@@ -127,8 +128,8 @@ class PandaRobot:
             lowerLimits=_LOWER,
             upperLimits=_UPPER,
             jointRanges=_RANGES,
-            restPoses=rest,
-            maxNumIterations=60,
+            restPoses=HOME_JOINTS,
+            maxNumIterations=80,
             residualThreshold=1e-5,
             physicsClientId=self.client,
         )

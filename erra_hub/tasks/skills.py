@@ -110,11 +110,16 @@ def target_point(world: World, ctx: SkillContext) -> np.ndarray | None:
 # ------------------------------------------------------------------------------------------------
 # The scripted skills
 # ------------------------------------------------------------------------------------------------
-def _grasp_height(world: World, key: str) -> float:
+def _grasp_level(world: World, key: str) -> int:
+    """The z bin for grasping: near mid-height (upper part of tall objects), with the hand above the top."""
     lo, hi = world.aabb(key)
-    h = hi[2] - max(lo[2], 0.0)
-    z = h / 2 if h < 0.05 else max(h / 2, h - 0.045)
-    return float(hi[2] - h + z)
+    base = max(lo[2], 0.0)
+    h = hi[2] - base
+    desired = base + (h / 2 if h < 0.05 else max(h / 2, h - 0.045))
+    lowest, highest = hi[2] - 0.052, hi[2] - 0.008  # hand clears the top; the pads still hold something
+    ok = [i for i, z in enumerate(Z_LEVELS) if lowest <= z <= highest]
+    candidates = ok or range(len(Z_LEVELS))
+    return min(candidates, key=lambda i: (abs(Z_LEVELS[i] - desired), i))
 
 
 def _level_at_least(z_m: float) -> int:
@@ -175,7 +180,7 @@ def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
         else:
             yaw = _grasp_yaw(world, ctx.target)
         if k == 0:
-            z = _level_at_most(_grasp_height(world, ctx.target))
+            z = _grasp_level(world, ctx.target)
             return _with_z(pose_to_action(pos[0], pos[1], 0.0, yaw, True), z)
         return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
     if s in (Skill.PLACE_BIN, Skill.PLACE_BOX, Skill.PLACE_DRAWER):

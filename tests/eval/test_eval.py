@@ -1,0 +1,177 @@
+import json
+
+import numpy as np
+import pytest
+
+from erra_hub.envs.episode import Episode
+from erra_hub.eval.agents import ErraAgent, InferAllAgent, OraclePlanner, OracleSkills
+from erra_hub.eval.instructions import InstructionFile, make_instruction
+from erra_hub.eval.perturbations import HumanAdd, Slip
+from erra_hub.eval.report import build_report, wilson_interval
+from erra_hub.eval.runner import EvalConfig, evaluate
+from erra_hub.sim.world import World
+from erra_hub.tasks.language import DONE
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = World()
+    yield w
+    w.close()
+
+
+class AlwaysDone:
+    def next_step(self, episode, instruction, obs):
+        return DONE
+
+
+class WrongFirstStep(OraclePlanner):
+    def plan(self, episode, instruction, obs):
+        plan = super().plan(episode, instruction, obs)
+        return ["Close the drawer", *plan[1:]]
+
+
+def test_oracle_sides_succeed_and_always_done_fails(world):
+    for task_id, seed in (("put_into_drawer", 1), ("clean_table", 3)):
+        ep = Episode(world, task_id, seed)
+        r = ErraAgent(OraclePlanner(), OracleSkills(), stop_at_first_mistake=True).run(ep, ep.instruction)
+        assert r.plan_correct and r.success and r.steps[-1] == DONE
+        ep = Episode(world, task_id, seed)
+        r = ErraAgent(AlwaysDone(), OracleSkills()).run(ep, ep.instruction)
+        assert not r.plan_correct and not r.success and r.steps == [DONE]
+
+
+def test_infer_all_with_wrong_first_step_fails(world):
+    ep = Episode(world, "clean_table", 1)
+    r = InferAllAgent(WrongFirstStep(), OracleSkills(), stop_at_first_mistake=True).run(ep, ep.instruction)
+    assert not r.plan_correct and not r.success
+    ep = Episode(world, "clean_table", 1)
+    r = InferAllAgent(OraclePlanner(), OracleSkills()).run(ep, ep.instruction)
+    assert r.plan_correct and r.success
+
+
+def test_slip_drops_the_object_and_the_closed_loop_recovers(world):
+    ep = Episode(world, "put_into_drawer", 1)
+    slip = Slip(seed=1, p=1.0)
+    r = ErraAgent(OraclePlanner(), OracleSkills()).run(ep, ep.instruction, slip)
+    assert any(e.startswith("slip:") for e in r.events)
+    assert r.steps.count("Grasp the " + ep.task.slot_name(world)) >= 2  # re-grasped after the slip
+    assert r.success and r.recovered
+    # Infer-all cannot replan: with every transport slipping, its fixed plan fails.
+    ep = Episode(world, "put_into_drawer", 1)
+    r = InferAllAgent(OraclePlanner(), OracleSkills()).run(ep, ep.instruction, Slip(seed=1, p=1.0))
+    assert r.events and not r.success
+
+
+def test_human_add_puts_a_new_object_and_the_loop_handles_it(world):
+    ep = Episode(world, "clean_table", 3)
+    n0 = len(ep.task.spec.trash)
+    pert = HumanAdd(seed=3, task_id="clean_table")
+    r = ErraAgent(OraclePlanner(), OracleSkills()).run(ep, ep.instruction, pert)
+    assert len(ep.task.spec.trash) == n0 + 1 and any(e.startswith("human_add:") for e in r.events)
+    assert r.success and r.steps.count("Grasp an object") == n0 + 1
+
+
+def test_instruction_splits_and_user_file(tmp_path):
+    base = "Please put the can into the drawer"
+    assert make_instruction("seen", base, "put_into_drawer", "can", 1) == base
+    verb = make_instruction("unseen_verb", base, "put_into_drawer", "can", 1)
+    assert verb.split()[1] in ("move", "place", "pick") and "can" in verb
+    noun = make_instruction("unseen_noun", base, "put_into_drawer", "can", 1)
+    assert noun.split()[1] == "put" and noun.split()[3] in ("jar", "cola")
+    f = tmp_path / "phr.json"
+    f.write_text(
+        json.dumps({"instructions": {"put_into_drawer": ["Stash the {obj} away"]}, "nouns": {"can": ["tin"]}})
+    )
+    uf = InstructionFile.load(f)
+    assert make_instruction("seen", base, "put_into_drawer", "can", 1, uf) == "Stash the tin away"
+    for bad in ({"instructions": {"fly": ["x"]}}, {"instructions": {"open_drawer": []}}, {"nope": 1}):
+        f.write_text(json.dumps(bad))
+        with pytest.raises(ValueError):
+            InstructionFile.load(f)
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = wilson_interval(500, 500)
+    assert hi == 1.0 and lo == pytest.approx(0.99238, abs=1e-4)
+
+
+def test_report_schema():
+    rows = [
+        {"task_id": "open_drawer", "plan_success": True, "task_success": True, "decisions": 2, "wall_s": 1.0},
+        {
+            "task_id": "open_drawer",
+            "plan_success": True,
+            "task_success": False,
+            "decisions": 2,
+            "wall_s": 1.0,
+        },
+        {
+            "task_id": "clean_table",
+            "plan_success": False,
+            "task_success": False,
+            "decisions": 5,
+            "wall_s": 2.0,
+        },
+    ]
+    rep = build_report(rows, {"agent": "erra", "split": "seen"})
+    t = rep["tasks"]["open_drawer"]
+    assert (
+        t["family"] == "short" and t["trials"] == 2 and t["plan_success"] == 1.0 and t["task_success"] == 0.5
+    )
+    assert set(rep["families"]) == {"short", "long", "total"}
+    assert rep["families"]["total"]["plan_success"] == pytest.approx(2 / 3)
+    for key in ("plan_ci95", "task_ci95", "mean_steps"):
+        assert key in t
+
+
+def test_evaluate_end_to_end_with_oracle_sides_and_resume(tmp_path):
+    cfg = EvalConfig(
+        tasks=("open_drawer", "grasp_round"), trials_per_task=1, workers=1, out=str(tmp_path / "ev")
+    )
+    rep = evaluate(cfg)
+    assert rep["families"]["total"]["plan_success"] == 1.0 and rep["families"]["total"]["task_success"] == 1.0
+    for name in ("report.json", "report.md", "per_task.png", "trials.jsonl"):
+        assert (tmp_path / "ev" / name).exists()
+    lines = (tmp_path / "ev" / "trials.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    evaluate(cfg)  # resumed: nothing re-run, nothing duplicated
+    assert len((tmp_path / "ev" / "trials.jsonl").read_text().splitlines()) == 2
+    other = EvalConfig(tasks=("open_drawer",), trials_per_task=1, workers=1, split="unseen_verb", out=cfg.out)
+    with pytest.raises(ValueError, match="different evaluation run"):
+        evaluate(other)
+
+
+def test_bad_input_errors_before_any_episode(tmp_path):
+    with pytest.raises(ValueError, match="split"):
+        EvalConfig(tasks=("open_drawer",), split="unseen_adverb").validate()
+    with pytest.raises(ValueError, match="agent"):
+        EvalConfig(tasks=("open_drawer",), agent="saycan").validate()
+    from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+
+    ErraFinePolicy(ErraFineConfig()).save_pretrained(tmp_path / "fine")
+    with pytest.raises(ValueError, match="'erra_fine' checkpoint"):
+        evaluate(
+            EvalConfig(
+                coarse=str(tmp_path / "fine"),
+                tasks=("open_drawer",),
+                trials_per_task=1,
+                workers=1,
+                out=str(tmp_path / "ev"),
+            )
+        )
+    assert not (tmp_path / "ev" / "trials.jsonl").exists()
+
+
+def test_erra_eval_cli_exit_code_2(capsys):
+    from erra_hub.scripts.erra_eval import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--tasks", "fly"])
+    assert e.value.code == 2
+    del np
