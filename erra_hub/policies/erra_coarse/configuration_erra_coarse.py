@@ -8,10 +8,14 @@ Two recipes, both trained with ``lerobot-train`` (or ``erra-train-coarse``):
 * **Paper** (the defaults): ``backbone=google/t5-base-lm-adapt``, ``image_encoder=openai/clip-vit-base-patch32``,
   backbone and CLIP frozen, only the soft prompts (2-layer MLP reparameterisation), the image projection
   and the tactile embedding train; Adam, lr 5e-5, linear schedule, 10 epochs. Needs the Hugging Face Hub.
-* **Tiny** (offline, CPU): ``backbone=tiny image_encoder=tiny train_backbone=true optimizer_lr=1e-3``. The
-  tiny T5 and CLIP are built from ``T5Config``/``CLIPVisionConfig`` with random weights and a word-level
-  tokenizer built from the action-language grammar and the dataset's instructions (saved with the
-  policy). They have no pretraining to preserve, so the recipe trains them too.
+* **Tiny** (offline, CPU): ``backbone=tiny image_encoder=tiny``. The tiny T5 and CLIP are built from
+  ``T5Config``/``CLIPVisionConfig`` with random weights and a word-level tokenizer built from the
+  action-language grammar and the dataset's instructions (saved with the policy). They have no
+  pretraining to preserve, so the recipe trains them too, at lr 1e-3, and feeds CLIP's patch tokens
+  (a from-scratch ViT learns the scene state far faster from its patches than from its pooled token).
+
+The fields left ``None`` take the recipe's value in ``__post_init__`` (``tiny`` or not), so the tiny
+recipe is just the two backbone flags; any of them can still be set explicitly.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY
 TINY = "tiny"
 PLAN_MODES = ("next_step", "infer_all")
 DEPTH_UNITS = ("mm", "m")
+IMAGE_TOKENS = ("pooled", "patches")
 # Keys of the coarse-pairs dataset that carry text labels, not model inputs.
 LABEL_KEYS = (NEXT_STEP_KEY, PLAN_KEY)
 
@@ -66,8 +71,12 @@ class ErraCoarseConfig(PreTrainedConfig):
         backbone: a T5 checkpoint on the Hub (or a local directory) for ``T5ForConditionalGeneration``, or
             ``tiny`` for the offline random-init T5 described by the ``tiny_*`` fields.
         image_encoder: a CLIP checkpoint whose vision tower encodes the depth image, or ``tiny``.
-        train_backbone: also train T5 (all weights) instead of only the soft prompts. For ``tiny``.
-        train_image_encoder: also train the CLIP vision tower (the paper keeps it frozen). For ``tiny``.
+        train_backbone: also train T5 (all weights), not only the soft prompts. None: True for ``tiny``.
+        train_image_encoder: also train the CLIP vision tower (the paper keeps it frozen). None: True for
+            a ``tiny`` image encoder.
+        image_tokens: ``pooled`` (paper: I_e is one vector, CLIP's pooled output) or ``patches`` (CLIP's
+            class and patch tokens, each projected; one image token per patch). None: ``patches`` for a
+            ``tiny`` image encoder, else ``pooled``.
         num_virtual_tokens: soft-prompt length (the authors' code: 5).
         prefix_hidden_size: hidden width of the 2-layer MLP that reparameterises the soft prompts.
         max_instruction_tokens: instructions longer than this are truncated (with a warning).
@@ -87,15 +96,16 @@ class ErraCoarseConfig(PreTrainedConfig):
     # Backbones.
     backbone: str = "google/t5-base-lm-adapt"
     image_encoder: str = "openai/clip-vit-base-patch32"
-    train_backbone: bool = False
-    train_image_encoder: bool = False
+    train_backbone: bool | None = None
+    train_image_encoder: bool | None = None
+    image_tokens: str | None = None
     # The offline `tiny` backbones (random init, built from T5Config / CLIPVisionConfig).
     tiny_d_model: int = 64
     tiny_num_layers: int = 2
     tiny_num_heads: int = 4
     tiny_d_ff: int = 128
-    tiny_image_size: int = 64
-    tiny_patch_size: int = 8
+    tiny_image_size: int = 96
+    tiny_patch_size: int = 16
     tiny_vision_hidden_size: int = 64
     tiny_vision_layers: int = 2
 
@@ -108,8 +118,8 @@ class ErraCoarseConfig(PreTrainedConfig):
     max_target_tokens: int | None = None
     constrained_decoding: bool = False
     depth_unit: str = "mm"
-    depth_min_m: float = 0.0
-    depth_max_m: float = 2.0
+    depth_min_m: float = 0.4  # the scene camera (sim/camera.py) sees the table at about 0.7-1.3 m
+    depth_max_m: float = 1.4
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -120,7 +130,7 @@ class ErraCoarseConfig(PreTrainedConfig):
     )
 
     # Training preset (paper IV: Adam, lr 5e-5, linear schedule, 10 epochs).
-    optimizer_lr: float = 5e-5
+    optimizer_lr: float | None = None  # None: 5e-5 (paper), 1e-3 for the tiny backbone
     optimizer_betas: tuple[float, float] = (0.9, 0.999)
     optimizer_eps: float = 1e-8
     optimizer_weight_decay: float = 0.0
@@ -132,8 +142,21 @@ class ErraCoarseConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        tiny_t5, tiny_clip = self.backbone == TINY, self.image_encoder == TINY
+        if self.train_backbone is None:
+            self.train_backbone = tiny_t5
+        if self.train_image_encoder is None:
+            self.train_image_encoder = tiny_clip
+        if self.image_tokens is None:
+            self.image_tokens = "patches" if tiny_clip else "pooled"
+        if self.optimizer_lr is None:
+            self.optimizer_lr = 1e-3 if tiny_t5 else 5e-5
+        if not self.optimizer_lr > 0:
+            raise ValueError(f"optimizer_lr must be > 0, got {self.optimizer_lr}")
         if self.plan_mode not in PLAN_MODES:
             raise ValueError(f"plan_mode must be one of {PLAN_MODES}, got {self.plan_mode!r}")
+        if self.image_tokens not in IMAGE_TOKENS:
+            raise ValueError(f"image_tokens must be one of {IMAGE_TOKENS}, got {self.image_tokens!r}")
         if self.depth_unit not in DEPTH_UNITS:
             raise ValueError(f"depth_unit must be one of {DEPTH_UNITS}, got {self.depth_unit!r}")
         if not self.backbone:
@@ -165,7 +188,9 @@ class ErraCoarseConfig(PreTrainedConfig):
         if not (self.num_epochs > 0 and math.isfinite(self.num_epochs)):
             raise ValueError(f"num_epochs must be a positive number, got {self.num_epochs}")
         if self.n_obs_steps != 1:
-            raise ValueError(f"erra_coarse plans from the current observation only; got n_obs_steps={self.n_obs_steps}")
+            raise ValueError(
+                f"erra_coarse plans from the current observation only; got n_obs_steps={self.n_obs_steps}"
+            )
 
     @property
     def label_key(self) -> str:

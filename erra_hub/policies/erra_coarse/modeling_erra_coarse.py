@@ -1,0 +1,619 @@
+"""ERRA's coarse-resolution planner (paper III-A) as a LeRobot policy.
+
+(instruction Lambda, depth image I, tactile bit T) -> the next action-language step C.
+
+* The instruction's word embeddings Lambda_e (T5's input embedding table), a learned tactile embedding
+  T_e (``nn.Embedding(2, d_model)``) and the CLIP image embedding I_e (pooled output of a CLIP vision
+  tower, projected to ``d_model``) form the T5 encoder input ``(Lambda_e, T_e, I_e, </s>)``.
+* Soft prompts: ``peft`` prefix tuning with ``prefix_projection=True`` (the 2-layer MLP
+  reparameterisation). For encoder-decoder models peft 0.22 injects the prefix as key/value states of
+  the decoder's self-attention (the cross-attention cache is reset so cross-attention still reads the
+  encoder output); the encoder sees no prefix. T5 and CLIP stay frozen unless ``train_backbone`` /
+  ``train_image_encoder`` are set (the ``tiny`` recipe).
+* Loss: token cross-entropy on the label (``transformers`` T5 loss, mean over label tokens).
+* Decoding: greedy (``generate``), optionally constrained to the action-language grammar.
+
+Depth -> CLIP: metres are clipped to ``[depth_min_m, depth_max_m]``, mapped to intensity
+``(depth_max_m - d) / (depth_max_m - depth_min_m)`` in [0, 1] (nearer = brighter), resized (bilinear,
+antialiased, no crop so the whole workspace stays in view) to CLIP's square input size, repeated to 3
+channels and normalised with CLIP's RGB mean/std.
+"""
+
+from __future__ import annotations
+
+import builtins
+import logging
+import os
+import warnings
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import OBS_STATE
+from torch import Tensor, nn
+
+from erra_hub.policies.erra_coarse.configuration_erra_coarse import TINY, ErraCoarseConfig
+from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
+    GrammarConstraint,
+    build_tiny_tokenizer,
+    canonical_text,
+)
+from erra_hub.tasks.language import all_steps, split_plan
+
+T = TypeVar("T", bound="ErraCoarsePolicy")
+logger = logging.getLogger(__name__)
+
+TASK_KEY = "task"
+# Sub-folders of a saved policy that let it be rebuilt without the Hub (config.json and
+# model.safetensors are LeRobot's; the weights of T5 and CLIP are in model.safetensors).
+TOKENIZER_DIR, T5_CONFIG_DIR, CLIP_CONFIG_DIR = "tokenizer", "t5", "clip_vision"
+ASSET_PATTERNS = [f"{TOKENIZER_DIR}/*", f"{T5_CONFIG_DIR}/*", f"{CLIP_CONFIG_DIR}/*"]
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)  # transformers.utils.constants.OPENAI_CLIP_MEAN
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+_STEP_INDEX = {s: i for i, s in enumerate(all_steps())}
+# Sanity bounds to catch a depth unit mismatch: no tabletop scene is all nearer than 2 cm, or farther
+# than 50 m.
+_MM_LOOKS_LIKE_M, _M_LOOKS_LIKE_MM = 20.0, 50.0
+
+
+def _hub_error(kind: str, name: str, err: Exception) -> OSError:
+    return OSError(
+        f"could not load the {kind} {name!r} ({type(err).__name__}: {err}). It comes from the Hugging Face "
+        f"Hub (or a local directory). Offline, use the random-init offline backbone: "
+        f"--policy.backbone={TINY} --policy.image_encoder={TINY} (see ErraCoarseConfig)."
+    )
+
+
+def _load_tokenizer(config: ErraCoarseConfig, assets: Path | None, instructions: list[str]):
+    from transformers import AutoTokenizer
+
+    if assets is not None:
+        return AutoTokenizer.from_pretrained(str(assets / TOKENIZER_DIR))
+    if config.backbone == TINY:
+        return build_tiny_tokenizer(instructions)
+    try:
+        return AutoTokenizer.from_pretrained(config.backbone)
+    except Exception as e:  # noqa: BLE001 - any hub/IO failure gets the same actionable message
+        raise _hub_error("T5 tokenizer", config.backbone, e) from e
+
+
+def _load_t5(config: ErraCoarseConfig, assets: Path | None, tokenizer) -> nn.Module:
+    from transformers import T5Config, T5ForConditionalGeneration
+
+    if assets is not None:  # weights follow from model.safetensors
+        return T5ForConditionalGeneration(T5Config.from_pretrained(str(assets / T5_CONFIG_DIR)))
+    if config.backbone == TINY:
+        t5_config = T5Config(
+            vocab_size=len(tokenizer),
+            d_model=config.tiny_d_model,
+            d_kv=config.tiny_d_model // config.tiny_num_heads,  # peft's prefix shape assumes this
+            d_ff=config.tiny_d_ff,
+            num_layers=config.tiny_num_layers,
+            num_decoder_layers=config.tiny_num_layers,
+            num_heads=config.tiny_num_heads,
+            feed_forward_proj="gated-gelu",  # as T5 v1.1 / lm-adapt
+            tie_word_embeddings=True,  # original T5 style: the lm head rescales by d_model**-0.5
+            dropout_rate=0.0,
+            pad_token_id=tokenizer.pad_token_id,
+            eos_token_id=tokenizer.eos_token_id,
+            decoder_start_token_id=tokenizer.pad_token_id,
+        )
+        return T5ForConditionalGeneration(t5_config)
+    try:
+        return T5ForConditionalGeneration.from_pretrained(config.backbone)
+    except Exception as e:  # noqa: BLE001
+        raise _hub_error("T5 backbone", config.backbone, e) from e
+
+
+def _load_clip_vision(config: ErraCoarseConfig, assets: Path | None) -> nn.Module:
+    from transformers import CLIPVisionConfig, CLIPVisionModel
+
+    if assets is not None:
+        return CLIPVisionModel(CLIPVisionConfig.from_pretrained(str(assets / CLIP_CONFIG_DIR)))
+    if config.image_encoder == TINY:
+        h = config.tiny_vision_hidden_size
+        return CLIPVisionModel(
+            CLIPVisionConfig(
+                hidden_size=h,
+                intermediate_size=2 * h,
+                num_hidden_layers=config.tiny_vision_layers,
+                num_attention_heads=max(1, h // 32),
+                image_size=config.tiny_image_size,
+                patch_size=config.tiny_patch_size,
+                num_channels=3,
+            )
+        )
+    try:
+        return CLIPVisionModel.from_pretrained(config.image_encoder)
+    except Exception as e:  # noqa: BLE001
+        raise _hub_error("CLIP image encoder", config.image_encoder, e) from e
+
+
+def _dataset_instructions(dataset_meta: Any) -> list[str]:
+    tasks = getattr(dataset_meta, "tasks", None)
+    if tasks is None:
+        return []
+    return [str(t) for t in tasks.index]
+
+
+class ErraCoarsePolicy(PreTrainedPolicy):
+    """The prompt-tuned T5 planner. See the module docstring for the architecture.
+
+    Main entry points: ``forward(batch)`` (training loss, LeRobot batch), ``predict_next_step(instructions,
+    depth, tactile)`` (raw inputs), ``generate_text(batch)`` / ``select_action(batch)`` (LeRobot batches).
+    """
+
+    config_class = ErraCoarseConfig
+    name = "erra_coarse"
+
+    def __init__(
+        self,
+        config: ErraCoarseConfig,
+        dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+        dataset_meta: Any | None = None,
+        assets_dir: str | Path | None = None,
+        **kwargs: Any,
+    ):
+        """Builds the planner.
+
+        Args:
+            config: the policy config.
+            dataset_stats: unused (the policy needs no statistics); accepted for ``make_policy``.
+            dataset_meta: LeRobot dataset metadata; its instructions join the ``tiny`` tokenizer vocabulary.
+            assets_dir: a saved policy's directory: rebuild tokenizer, T5 and CLIP from its ``tokenizer/``,
+                ``t5/``, ``clip_vision/`` (no Hub access; the weights then come from ``model.safetensors``).
+        """
+        if not isinstance(config, ErraCoarseConfig):
+            raise ValueError(
+                f"ErraCoarsePolicy needs an ErraCoarseConfig, got {type(config).__name__} "
+                f"(policy type {getattr(config, 'type', '?')!r})"
+            )
+        super().__init__(config)
+        config.validate_features()
+        if dataset_meta is not None and config.label_key not in getattr(dataset_meta, "features", {}):
+            raise ValueError(
+                f"plan_mode={config.plan_mode!r} trains on the string feature {config.label_key!r}, which the "
+                f"dataset {getattr(dataset_meta, 'repo_id', '')!r} does not have"
+            )
+        from peft import PrefixTuningConfig, TaskType, get_peft_model
+
+        assets = Path(assets_dir) if assets_dir is not None else None
+        self.tokenizer = _load_tokenizer(config, assets, _dataset_instructions(dataset_meta))
+        t5 = _load_t5(config, assets, self.tokenizer)
+        d_model = t5.config.d_model
+        prefix = PrefixTuningConfig(
+            task_type=TaskType.SEQ_2_SEQ_LM,
+            num_virtual_tokens=config.num_virtual_tokens,
+            prefix_projection=True,  # Embedding -> Linear -> Tanh -> Linear: the paper's 2-layer MLP
+            encoder_hidden_size=config.prefix_hidden_size,
+        )
+        self.t5 = get_peft_model(t5, prefix)  # freezes every T5 weight, adds the trainable prompt encoder
+        self.image_encoder = _load_clip_vision(config, assets)
+        self.image_projection = nn.Linear(self.image_encoder.config.hidden_size, d_model)
+        self.tactile_embedding = nn.Embedding(2, d_model) if config.use_tactile else None
+        self.register_buffer("clip_mean", torch.tensor(CLIP_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("clip_std", torch.tensor(CLIP_STD).view(1, 3, 1, 1), persistent=False)
+
+        self.t5.get_base_model().requires_grad_(config.train_backbone)
+        self.image_encoder.requires_grad_(config.train_image_encoder)
+        self._grammar: GrammarConstraint | None = None
+        self.to(config.device)
+
+    # ----------------------------------------------------------------------------- save / load
+
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+        self.tokenizer.save_pretrained(str(save_directory / TOKENIZER_DIR))
+        self.t5.get_base_model().config.to_json_file(
+            str(_mkdir(save_directory / T5_CONFIG_DIR) / "config.json")
+        )
+        self.image_encoder.config.to_json_file(str(_mkdir(save_directory / CLIP_CONFIG_DIR) / "config.json"))
+
+    @classmethod
+    def from_pretrained(
+        cls: builtins.type[T],
+        pretrained_name_or_path: str | Path,
+        *,
+        config: PreTrainedConfig | None = None,
+        force_download: bool = False,
+        resume_download: bool | None = None,
+        proxies: dict | None = None,
+        token: str | bool | None = None,
+        cache_dir: str | Path | None = None,
+        local_files_only: bool = False,
+        revision: str | None = None,
+        strict: bool = True,
+        **kwargs: Any,
+    ) -> T:
+        """Loads a saved planner from a local directory or a Hub repo id (safetensors and JSON only).
+
+        Raises ``ValueError`` if the checkpoint is another policy type.
+        """
+        hub_kwargs = dict(
+            force_download=force_download,
+            proxies=proxies,
+            token=token,
+            cache_dir=cache_dir,
+            local_files_only=local_files_only,
+            revision=revision,
+        )
+        if config is None:
+            config = PreTrainedConfig.from_pretrained(
+                pretrained_name_or_path, resume_download=resume_download, **hub_kwargs
+            )
+        if not isinstance(config, ErraCoarseConfig):
+            raise ValueError(
+                f"{str(pretrained_name_or_path)!r} holds a {getattr(config, 'type', type(config).__name__)!r} "
+                f"policy checkpoint, not 'erra_coarse'; load it with that policy's class"
+            )
+        path = str(pretrained_name_or_path)
+        if os.path.isdir(path):
+            assets = Path(path)
+        else:
+            from huggingface_hub import snapshot_download
+
+            assets = Path(snapshot_download(path, allow_patterns=ASSET_PATTERNS, **hub_kwargs))
+        if not (assets / TOKENIZER_DIR).is_dir():
+            raise FileNotFoundError(
+                f"{path!r} has no {TOKENIZER_DIR}/ folder: not a checkpoint saved by ErraCoarsePolicy"
+            )
+        kwargs.pop("dataset_stats", None)
+        kwargs.pop("dataset_meta", None)  # the vocabulary comes from the checkpoint, not the dataset
+        return super().from_pretrained(
+            pretrained_name_or_path,
+            config=config,
+            resume_download=resume_download,
+            strict=strict,
+            assets_dir=assets,
+            **hub_kwargs,
+            **kwargs,
+        )
+
+    # ----------------------------------------------------------------------------- LeRobot API
+
+    def get_optim_params(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self) -> None:
+        """The planner has no memory: nothing to reset between episodes."""
+
+    def forward(self, batch: dict[str, Any], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """Token cross-entropy of the label given (instruction, depth, tactile).
+
+        Args:
+            batch: ``task`` (list[str]), the depth image (B, 1, H, W) in ``config.depth_unit``,
+                ``observation.state`` (B, 1) tactile, and the label ``config.label_key`` (list[str]).
+            reduction: ``mean`` (a scalar) or ``none`` (per-sample loss, for LeRobot's sample weighting).
+
+        Returns:
+            (loss, {"token_accuracy": float, "sequence_accuracy": float}), accuracies under teacher forcing.
+        """
+        if self.config.label_key not in batch:
+            raise ValueError(
+                f"training batches need the label {self.config.label_key!r} (plan_mode={self.config.plan_mode!r})"
+            )
+        instructions, depth_m, tactile = self._inputs_from_batch(batch)
+        targets = _as_text_list(batch[self.config.label_key], self.config.label_key, len(instructions))
+        embeds, mask = self._encoder_inputs(instructions, depth_m, tactile)
+        labels = self._tokenize_targets(targets)
+        out = self.t5(inputs_embeds=embeds, attention_mask=mask, labels=labels)
+        valid = labels != -100
+        token_loss = F.cross_entropy(out.logits.transpose(1, 2), labels, ignore_index=-100, reduction="none")
+        per_sample = (token_loss * valid).sum(1) / valid.sum(1).clamp(min=1)
+        with torch.no_grad():
+            hit = (out.logits.argmax(-1) == labels) | ~valid
+            info = {
+                "token_accuracy": float(hit[valid].float().mean()) if valid.any() else 0.0,
+                "sequence_accuracy": float(hit.all(1).float().mean()),
+            }
+        if reduction == "none":
+            return per_sample, info
+        if reduction != "mean":
+            raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
+        return out.loss, info
+
+    @torch.no_grad()
+    def generate_text_batch(self, batch: dict[str, Any], constrained: bool | None = None) -> list[str]:
+        """The decoded step (``next_step``) or plan (``infer_all``) for each sample of a LeRobot batch."""
+        instructions, depth_m, tactile = self._inputs_from_batch(batch)
+        return self._generate(instructions, depth_m, tactile, constrained)
+
+    def supports_text_generation(self) -> bool:
+        return True
+
+    def generate_text(self, batch: dict[str, Any]) -> str:
+        """LeRobot's text API (``main``): the text for a batch of one observation."""
+        texts = self.generate_text_batch(batch)
+        if len(texts) != 1:
+            raise ValueError(f"generate_text takes a batch of one; got {len(texts)}. Use generate_text_batch")
+        return texts[0]
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        """Step indices into ``all_steps()`` (-1 = not a valid step), shape (B, n): n=1 for ``next_step``,
+        the plan (padded with -1) for ``infer_all``."""
+        plans = [split_plan(t) for t in self.generate_text_batch(batch)]
+        n = max(1, max(len(p) for p in plans))
+        out = torch.full((len(plans), n), -1.0)
+        for i, plan in enumerate(plans):
+            for j, s in enumerate(plan):
+                out[i, j] = _STEP_INDEX.get(s, -1)
+        return out
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        """(B, 1) float index of the next step in ``all_steps()`` (-1 if the output is not a valid step).
+
+        The step text is what matters to ERRA: use ``generate_text``/``predict_next_step`` for it.
+        """
+        return self.predict_action_chunk(batch)[:, :1]
+
+    # ----------------------------------------------------------------------------- raw-input API
+
+    @torch.no_grad()
+    def predict_next_step(
+        self,
+        instructions: list[str],
+        depth: np.ndarray | Tensor,
+        tactile: np.ndarray | Tensor | list[int] | None = None,
+        constrained: bool | None = None,
+    ) -> list[str]:
+        """The next action-language step for each observation.
+
+        Args:
+            instructions: B instructions.
+            depth: (B, H, W) or (B, 1, H, W) depth in metres, float (numpy or torch).
+            tactile: (B,) or (B, 1) of 0/1. Ignored (may be None) when ``use_tactile`` is False.
+            constrained: override ``config.constrained_decoding``.
+
+        Returns:
+            B strings; in ``infer_all`` mode the first step of each predicted plan.
+        """
+        texts = self.predict_text(instructions, depth, tactile, constrained)
+        if self.config.plan_mode == "infer_all":
+            return [(split_plan(t) or [""])[0] for t in texts]
+        return texts
+
+    @torch.no_grad()
+    def predict_plan(
+        self,
+        instructions: list[str],
+        depth: np.ndarray | Tensor,
+        tactile: np.ndarray | Tensor | list[int] | None = None,
+        constrained: bool | None = None,
+    ) -> list[list[str]]:
+        """``infer_all`` mode: the whole plan (list of steps, ending in "Done") for each observation."""
+        if self.config.plan_mode != "infer_all":
+            raise ValueError(
+                "predict_plan needs plan_mode='infer_all'; this policy predicts the next step only"
+            )
+        return [split_plan(t) for t in self.predict_text(instructions, depth, tactile, constrained)]
+
+    @torch.no_grad()
+    def predict_text(
+        self,
+        instructions: list[str],
+        depth: np.ndarray | Tensor,
+        tactile: np.ndarray | Tensor | list[int] | None = None,
+        constrained: bool | None = None,
+    ) -> list[str]:
+        """The decoded text (a step, or a "; "-joined plan in ``infer_all`` mode). Arguments as
+        :meth:`predict_next_step`."""
+        instructions = _as_text_list(instructions, "instructions", None)
+        depth_m = _check_depth_m(depth, len(instructions))
+        tac = None
+        if self.config.use_tactile:
+            if tactile is None:
+                raise ValueError("tactile is required (shape (B,) of 0/1) when use_tactile=True")
+            tac = _check_tactile(tactile, len(instructions))
+        return self._generate(instructions, depth_m, tac, constrained)
+
+    # ----------------------------------------------------------------------------- internals
+
+    @property
+    def device(self) -> torch.device:
+        return self.image_projection.weight.device
+
+    def _inputs_from_batch(self, batch: dict[str, Any]) -> tuple[list[str], Tensor, Tensor | None]:
+        if TASK_KEY not in batch:
+            raise ValueError(f"batches need the instruction under {TASK_KEY!r} (list[str])")
+        key = self.config.depth_key
+        if key not in batch:
+            raise ValueError(f"batches need the depth image under {key!r} (B, 1, H, W)")
+        instructions = _as_text_list(batch[TASK_KEY], TASK_KEY, None)
+        depth = batch[key]
+        depth = depth / 1000.0 if self.config.depth_unit == "mm" and torch.is_tensor(depth) else depth
+        depth_m = _check_depth_m(depth, len(instructions), unit=self.config.depth_unit)
+        tactile = None
+        if self.config.use_tactile:
+            if OBS_STATE not in batch:
+                raise ValueError(
+                    f"batches need the tactile bit under {OBS_STATE!r} (B, 1) when use_tactile=True"
+                )
+            tactile = _check_tactile(batch[OBS_STATE], len(instructions))
+        return instructions, depth_m, tactile
+
+    def _depth_to_clip(self, depth_m: Tensor) -> Tensor:
+        """(B, 1, H, W) metres -> (B, 3, S, S) CLIP-normalised pixels (see module docstring)."""
+        lo, hi = self.config.depth_min_m, self.config.depth_max_m
+        x = (hi - depth_m.clamp(lo, hi)) / (hi - lo)
+        size = self.image_encoder.config.image_size
+        x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+        return (x.expand(-1, 3, -1, -1) - self.clip_mean) / self.clip_std
+
+    def _image_tokens(self, depth_m: Tensor) -> Tensor:
+        """I_e: (B, 1, d_model) from CLIP's pooled output, or (B, 1 + patches, d_model) with ``image_tokens=patches``."""
+        out = self.image_encoder(pixel_values=self._depth_to_clip(depth_m))
+        if self.config.image_tokens == "pooled":
+            return self.image_projection(out.pooler_output).unsqueeze(1)
+        hidden = self.image_encoder.vision_model.post_layernorm(out.last_hidden_state)
+        return self.image_projection(hidden)
+
+    def _encoder_inputs(
+        self, instructions: list[str], depth_m: Tensor, tactile: Tensor | None
+    ) -> tuple[Tensor, Tensor]:
+        """Embeds (Lambda_e, T_e, I_e, </s>) per sample, right-padded.
+
+        Returns:
+            inputs_embeds (B, L, d_model) and attention_mask (B, L), L = longest instruction + 2 or 3.
+        """
+        device = self.device
+        ids = self.tokenizer(instructions, add_special_tokens=False)["input_ids"]
+        limit = self.config.max_instruction_tokens
+        if any(len(x) > limit for x in ids):
+            warnings.warn(
+                f"instruction longer than max_instruction_tokens={limit} tokens; truncated", stacklevel=3
+            )
+            ids = [x[:limit] for x in ids]
+        lengths = torch.tensor([len(x) for x in ids], device=device)
+        width = max(1, int(lengths.max()))
+        pad = self.tokenizer.pad_token_id
+        padded = torch.tensor([x + [pad] * (width - len(x)) for x in ids], device=device)
+        embed = self.t5.get_input_embeddings()
+        words = embed(padded)  # (B, width, d)
+
+        image = self._image_tokens(depth_m.to(device))  # (B, n_image, d)
+        extra = [*image.unbind(1), embed(torch.full_like(lengths, self.tokenizer.eos_token_id))]
+        if self.tactile_embedding is not None:
+            extra.insert(0, self.tactile_embedding(tactile.to(device).long()))
+        # Scatter the per-sample tokens right after each instruction: position length + k holds extra[k].
+        b, d = words.shape[0], words.shape[-1]
+        total = width + len(extra)
+        pos = torch.arange(total, device=device).unsqueeze(0)  # (1, total)
+        out = torch.cat([words, words.new_zeros(b, len(extra), d)], dim=1)
+        out = out * (pos < lengths.unsqueeze(1)).unsqueeze(-1)
+        for k, vec in enumerate(extra):
+            at = (pos == (lengths + k).unsqueeze(1)).unsqueeze(-1)
+            out = torch.where(at, vec.unsqueeze(1), out)
+        mask = (pos < (lengths + len(extra)).unsqueeze(1)).long()
+        return out, mask
+
+    def _tokenize_targets(self, targets: list[str]) -> Tensor:
+        limit = self.config.max_target_tokens
+        ids = self.tokenizer(targets, add_special_tokens=True)["input_ids"]
+        if any(len(x) > limit for x in ids):
+            warnings.warn(f"label longer than max_target_tokens={limit} tokens; truncated", stacklevel=3)
+            ids = [x[:limit] for x in ids]
+        width = max(len(x) for x in ids)
+        return torch.tensor([x + [-100] * (width - len(x)) for x in ids], device=self.device)
+
+    def grammar(self) -> GrammarConstraint:
+        if self._grammar is None:
+            self._grammar = GrammarConstraint(
+                tokenizer=self.tokenizer,
+                plan_mode=self.config.plan_mode,
+                max_new_tokens=self.config.max_target_tokens,
+                decoder_start_token_id=self.t5.get_base_model().config.decoder_start_token_id,
+            )
+        return self._grammar
+
+    def _generate(
+        self, instructions: list[str], depth_m: Tensor, tactile: Tensor | None, constrained: bool | None
+    ) -> list[str]:
+        constrained = self.config.constrained_decoding if constrained is None else constrained
+        embeds, mask = self._encoder_inputs(instructions, depth_m, tactile)
+        base = self.t5.get_base_model()
+        encoder_outputs = base.get_encoder()(inputs_embeds=embeds, attention_mask=mask)
+        kwargs: dict[str, Any] = {}
+        if constrained:
+            kwargs["prefix_allowed_tokens_fn"] = self.grammar().allowed
+        ids = self.t5.generate(
+            # peft's generate insists on input_ids for prompt-learning models; with encoder_outputs given,
+            # transformers reads only its batch size and device (the encoder already ran on the embeddings).
+            input_ids=mask[:, :1],
+            encoder_outputs=encoder_outputs,
+            attention_mask=mask,
+            max_new_tokens=self.config.max_target_tokens,
+            do_sample=False,
+            num_beams=1,
+            decoder_start_token_id=base.config.decoder_start_token_id,
+            eos_token_id=self.tokenizer.eos_token_id,
+            pad_token_id=self.tokenizer.pad_token_id,
+            **kwargs,
+        )
+        texts = self.tokenizer.batch_decode(ids, skip_special_tokens=True)
+        return [canonical_text(t, self.config.plan_mode) for t in texts]
+
+
+# --------------------------------------------------------------------------------- input checks
+
+
+def _mkdir(path: Path) -> Path:
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _as_text_list(texts: Any, name: str, batch: int | None) -> list[str]:
+    if isinstance(texts, str) or not isinstance(texts, (list, tuple)):
+        raise ValueError(f"{name} must be a list of strings (one per sample), got {type(texts).__name__}")
+    if not all(isinstance(t, str) for t in texts):
+        raise ValueError(
+            f"{name} must be a list of strings, got element types {sorted({type(t).__name__ for t in texts})}"
+        )
+    if not texts:
+        raise ValueError(f"{name} is empty: need one string per sample")
+    if batch is not None and len(texts) != batch:
+        raise ValueError(f"{name} has {len(texts)} entries for a batch of {batch}")
+    empty = [i for i, t in enumerate(texts) if not t.strip()]
+    if empty:
+        raise ValueError(f"{name} has empty strings at positions {empty}; give an instruction per sample")
+    return list(texts)
+
+
+def _check_depth_m(depth: Any, batch: int, unit: str = "m") -> Tensor:
+    """Validates a depth batch and returns it as a float32 (B, 1, H, W) tensor in metres."""
+    expected = "a float array/tensor of shape (B, H, W) or (B, 1, H, W) in metres"
+    if isinstance(depth, np.ndarray):
+        if not np.issubdtype(depth.dtype, np.floating):
+            raise ValueError(
+                f"depth must be {expected}; got dtype {depth.dtype} (integer depth is usually millimetres: "
+                "pass depth_mm / 1000)"
+            )
+        depth = torch.from_numpy(np.ascontiguousarray(depth))
+    if not torch.is_tensor(depth):
+        raise ValueError(f"depth must be {expected}; got {type(depth).__name__}")
+    if not depth.is_floating_point():
+        raise ValueError(
+            f"depth must be {expected}; got dtype {depth.dtype} (millimetres? pass depth_mm / 1000)"
+        )
+    if depth.ndim == 3:
+        depth = depth.unsqueeze(1)
+    if depth.ndim != 4 or depth.shape[1] != 1 or depth.shape[0] != batch or min(depth.shape[2:]) < 1:
+        raise ValueError(f"depth must be {expected} with B={batch}; got shape {tuple(depth.shape)}")
+    if not torch.isfinite(depth).all():
+        raise ValueError("depth has NaN or infinite values; replace invalid pixels (e.g. with the far plane)")
+    top = float(depth.max())
+    if unit == "mm" and 0 < top < _MM_LOOKS_LIKE_M / 1000.0:
+        raise ValueError(
+            f"depth_unit='mm' but the batch depth is at most {top * 1000:.3g} (looks like metres): "
+            "set --policy.depth_unit=m or read the dataset with --dataset.depth_output_unit=mm"
+        )
+    if top > _M_LOOKS_LIKE_MM:
+        hint = "set --policy.depth_unit=mm" if unit == "m" else "pass metres"
+        raise ValueError(f"depth up to {top:.4g} m looks like millimetres: {hint}")
+    return depth.float()
+
+
+def _check_tactile(tactile: Any, batch: int) -> Tensor:
+    """Validates tactile bits and returns a (B,) long tensor of 0/1."""
+    expected = f"shape (B,) or (B, 1) with values in {{0, 1}}, B={batch}"
+    try:
+        t = torch.as_tensor(
+            np.asarray(tactile.cpu() if torch.is_tensor(tactile) else tactile, dtype=np.float64)
+        )
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"tactile must be numeric, {expected}; got {tactile!r}") from e
+    # (B, 1) from a dataset; (1, B) too: LeRobot stores a (1,)-shaped state as a scalar column, collate
+    # gives (B,), and AddBatchDimensionProcessorStep then takes that for one unbatched state vector.
+    if t.ndim <= 2 and t.numel() == batch and (t.ndim < 2 or 1 in t.shape):
+        t = t.reshape(batch)
+    if t.ndim != 1 or t.shape[0] != batch:
+        raise ValueError(f"tactile must have {expected}; got shape {tuple(t.shape)}")
+    if not bool(((t == 0) | (t == 1)).all()):
+        bad = sorted({float(v) for v in t[(t != 0) & (t != 1)].tolist()})[:5]
+        raise ValueError(f"tactile must have {expected}; got values {bad}")
+    return t.long()

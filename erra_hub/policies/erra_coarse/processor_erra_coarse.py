@@ -1,0 +1,41 @@
+"""Pre/post-processors of the ``erra_coarse`` policy.
+
+LeRobot's canonical steps only: rename -> add batch dim -> device -> normalize, and unnormalize -> cpu.
+They move tensors and pass ``task`` and the string labels through untouched; normalisation is the
+identity (``ErraCoarseConfig.normalization_mapping``): the policy maps depth to CLIP's range itself.
+Tokenization happens inside the policy, because the tokenizer is part of the checkpoint (the ``tiny``
+vocabulary is built from the training data) and ``predict_next_step`` must work without processors.
+The steps are kept even though they do nothing here: ``lerobot-train``/``lerobot-eval`` pass overrides
+keyed by their names (``rename_observations_processor``, ``device_processor``, ``normalizer_processor``,
+``unnormalizer_processor``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from lerobot.processor import (
+    PolicyAction,
+    PolicyProcessorPipeline,
+    make_default_policy_processor_steps,
+    make_policy_processor_pipelines,
+)
+
+from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
+
+
+def make_erra_coarse_pre_post_processors(
+    config: ErraCoarseConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    """Builds the (preprocessor, postprocessor) pair for ``erra_coarse``."""
+    config.validate_features()  # the string labels never reach the normalizer
+    s = make_default_policy_processor_steps(config, dataset_stats)
+    return make_policy_processor_pipelines(
+        input_steps=[s.rename_observations, s.add_batch_dim, s.to_device, s.normalize],
+        output_steps=[s.unnormalize, s.to_cpu],
+    )

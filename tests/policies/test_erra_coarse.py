@@ -1,0 +1,578 @@
+"""Tests of the ``erra_coarse`` planner: config, plugin wiring, learning, save/load, decoding, bad input.
+
+All offline with the ``tiny`` backbones; the whole file runs in well under two minutes on 2 CPU cores.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import random
+import sys
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
+from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig, LinearSchedulerConfig
+from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
+from erra_hub.policies.erra_coarse.synthetic import FEATURES, make_episodes
+from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
+    GrammarConstraint,
+    build_tiny_tokenizer,
+    canonical_text,
+)
+from erra_hub.tasks.language import DONE, all_steps, is_step, split_plan
+
+INPUTS = {
+    DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, 240, 320)),
+    STATE_KEY: PolicyFeature(FeatureType.STATE, (1,)),
+}
+
+
+def tiny_config(**kwargs) -> ErraCoarseConfig:
+    return ErraCoarseConfig(
+        device="cpu", backbone="tiny", image_encoder="tiny", input_features=dict(INPUTS), **kwargs
+    )
+
+
+def batch_of(frames) -> dict:
+    """A LeRobot-style batch (depth in mm, as ``lerobot-train`` reads it by default)."""
+    return {
+        "task": [f.instruction for f in frames],
+        DEPTH_KEY: torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None] * 1000.0,
+        STATE_KEY: torch.tensor([[float(f.tactile)] for f in frames]),
+        NEXT_STEP_KEY: [f.next_step for f in frames],
+        PLAN_KEY: [f.remaining_plan for f in frames],
+    }
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """Tiny models at small batches run several times faster on one thread, above all on a busy machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def policy() -> ErraCoarsePolicy:
+    torch.manual_seed(0)
+    return ErraCoarsePolicy(tiny_config()).eval()
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny planner trained on synthetic train seeds (even), ~10 s on one core."""
+    torch.manual_seed(0)
+    train = [f for ep in make_episodes(40, seed=0) for f in ep if f.split == "train"]
+    cfg = tiny_config()
+    policy = ErraCoarsePolicy(cfg)
+    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
+    steps = 80
+    scheduler = cfg.get_scheduler_preset().build(optimizer, steps)
+    rng = random.Random(0)
+    losses = []
+    policy.train()
+    for _ in range(steps):
+        loss, _ = policy.forward(batch_of(rng.sample(train, 16)))
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.optimizer_grad_clip_norm)
+        optimizer.step()
+        optimizer.zero_grad()
+        scheduler.step()
+        losses.append(loss.item())
+    return policy.eval(), losses
+
+
+def random_depth(b: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(0.5, 1.3, (b, 240, 320)).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------- config
+
+
+def test_config_defaults_are_the_paper_recipe():
+    cfg = ErraCoarseConfig(device="cpu")
+    assert cfg.type == "erra_coarse"
+    assert cfg.backbone == "google/t5-base-lm-adapt"
+    assert cfg.image_encoder == "openai/clip-vit-base-patch32"
+    assert (cfg.train_backbone, cfg.train_image_encoder, cfg.image_tokens) == (False, False, "pooled")
+    assert cfg.num_virtual_tokens == 5 and cfg.plan_mode == "next_step" and cfg.use_tactile
+    assert cfg.constrained_decoding is False and cfg.max_target_tokens == 20
+    assert cfg.num_epochs == 10 and cfg.push_to_hub is False
+    opt = cfg.get_optimizer_preset()
+    assert opt.type == "adam" and opt.lr == 5e-5
+    assert isinstance(cfg.get_scheduler_preset(), LinearSchedulerConfig)
+    assert cfg.observation_delta_indices is None and cfg.action_delta_indices is None
+
+
+def test_tiny_recipe_defaults():
+    cfg = tiny_config()
+    assert (cfg.train_backbone, cfg.train_image_encoder, cfg.image_tokens) == (True, True, "patches")
+    assert cfg.optimizer_lr == 1e-3
+    assert ErraCoarseConfig(device="cpu", plan_mode="infer_all").max_target_tokens == 160
+    assert ErraCoarseConfig(device="cpu", backbone="tiny", train_backbone=False).train_backbone is False
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"plan_mode": "all"}, "plan_mode"),
+        ({"depth_unit": "cm"}, "depth_unit"),
+        ({"image_tokens": "grid"}, "image_tokens"),
+        ({"depth_min_m": 2.0, "depth_max_m": 1.0}, "depth_min_m"),
+        ({"max_target_tokens": 1}, "max_target_tokens"),
+        ({"backbone": ""}, "backbone"),
+    ],
+)
+def test_config_rejects_bad_values(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ErraCoarseConfig(device="cpu", **kwargs)
+
+
+def test_linear_schedule_decays_to_zero():
+    opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    sched = LinearSchedulerConfig(num_warmup_steps=2).build(opt, 10)
+    lrs = []
+    for _ in range(10):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] < lrs[1] < lrs[2] == 1.0  # warmup
+    assert all(a > b for a, b in zip(lrs[2:], lrs[3:], strict=False)) and lrs[-1] == pytest.approx(1 / 8)
+
+
+def test_validate_features_drops_string_labels():
+    cfg = tiny_config()
+    cfg.input_features[NEXT_STEP_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+    cfg.input_features[PLAN_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+    cfg.validate_features()
+    assert sorted(cfg.input_features) == sorted(INPUTS)
+
+
+def test_synthetic_features_match_the_coarse_dataset_spec():
+    features = pytest.importorskip("erra_hub.datasets.features")
+    assert features.coarse_features() == FEATURES
+
+
+def test_hub_backbone_offline_error_names_tiny(monkeypatch):
+    import huggingface_hub.constants
+
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
+    with pytest.raises(OSError, match="backbone=tiny"):
+        ErraCoarsePolicy(ErraCoarseConfig(device="cpu", input_features=dict(INPUTS)))
+
+
+# ---------------------------------------------------------------------------------------- parameters
+
+
+def trainable_groups(policy: ErraCoarsePolicy) -> set[str]:
+    groups = set()
+    for name, p in policy.named_parameters():
+        if p.requires_grad:
+            groups.add("prompt" if ".prompt_encoder." in f".{name}" else name.split(".")[0])
+    return groups
+
+
+def test_frozen_backbone_trains_only_prompts_projection_and_tactile():
+    policy = ErraCoarsePolicy(tiny_config(train_backbone=False, train_image_encoder=False))
+    assert trainable_groups(policy) == {"prompt", "image_projection", "tactile_embedding"}
+    prompt = [n for n, p in policy.named_parameters() if p.requires_grad and "prompt_encoder" in n]
+    # the 2-layer MLP reparameterisation: embedding -> Linear -> Tanh -> Linear
+    assert any("transform.0" in n for n in prompt) and any("transform.2" in n for n in prompt)
+    assert all(not p.requires_grad for p in policy.t5.get_base_model().parameters())
+    assert all(not p.requires_grad for p in policy.image_encoder.parameters())
+    assert {id(p) for p in policy.get_optim_params()} == {
+        id(p) for p in policy.parameters() if p.requires_grad
+    }
+    no_touch = ErraCoarsePolicy(
+        tiny_config(train_backbone=False, train_image_encoder=False, use_tactile=False)
+    )
+    assert trainable_groups(no_touch) == {"prompt", "image_projection"} and no_touch.tactile_embedding is None
+
+
+def test_tiny_recipe_trains_backbone_too(policy):
+    assert trainable_groups(policy) == {
+        "prompt",
+        "t5",
+        "image_encoder",
+        "image_projection",
+        "tactile_embedding",
+    }
+
+
+# ---------------------------------------------------------------------------------------- learning
+
+
+def test_forward_returns_loss_and_metrics(policy):
+    frames = [f for ep in make_episodes(2) for f in ep]
+    loss, info = policy.forward(batch_of(frames))
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    assert set(info) == {"token_accuracy", "sequence_accuracy"}
+    per_sample, _ = policy.forward(batch_of(frames), reduction="none")
+    assert per_sample.shape == (len(frames),)
+
+
+def test_tiny_model_learns_the_synthetic_task(trained):
+    policy, losses = trained
+    assert np.mean(losses[-10:]) < 0.1 * np.mean(losses[:5])
+    test = [f for ep in make_episodes(16, seed=1001) for f in ep]
+    assert {f.split for f in test} == {"test", "train"}
+    test = [f for f in test if f.split == "test"]
+    b = batch_of(test)
+    predicted = policy.generate_text_batch(b)
+    accuracy = np.mean([p == y for p, y in zip(predicted, b[NEXT_STEP_KEY], strict=True)])
+    assert accuracy >= 0.9, list(zip(predicted, b[NEXT_STEP_KEY], strict=True))
+    # the raw-input API agrees with the LeRobot-batch path (metres in, mm in the batch)
+    depth_m = np.stack([f.depth_m for f in test])
+    assert (
+        policy.predict_next_step([f.instruction for f in test], depth_m, [f.tactile for f in test])
+        == predicted
+    )
+
+
+def test_select_action_and_generate_text(trained):
+    policy, _ = trained
+    frames = [f for ep in make_episodes(2, seed=101) for f in ep]
+    b = batch_of(frames)
+    texts = policy.generate_text_batch(b)
+    action = policy.select_action(b)
+    assert action.shape == (len(frames), 1)
+    assert [all_steps()[int(a)] if a >= 0 else None for a in action[:, 0]] == [
+        t if is_step(t) else None for t in texts
+    ]
+    one = {k: v[:1] for k, v in b.items()}
+    assert policy.generate_text(one) == texts[0]
+    with pytest.raises(ValueError, match="batch of one"):
+        policy.generate_text(b)
+
+
+# ---------------------------------------------------------------------------------------- save / load
+
+
+def test_save_load_round_trip_is_exact(trained, tmp_path):
+    policy, _ = trained
+    policy.save_pretrained(tmp_path)
+    assert not [p.name for p in tmp_path.rglob("*") if p.suffix in (".bin", ".pt", ".pth", ".pkl", ".ckpt")]
+    loaded = ErraCoarsePolicy.from_pretrained(tmp_path)
+    a, b = policy.state_dict(), loaded.state_dict()
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], atol=0, rtol=0)
+    assert loaded.tokenizer.get_vocab() == policy.tokenizer.get_vocab()
+    frames = [f for ep in make_episodes(4, seed=201) for f in ep]
+    batch = batch_of(frames)
+    assert loaded.generate_text_batch(batch) == policy.generate_text_batch(batch)
+    with torch.no_grad():
+        assert torch.equal(loaded.forward(batch)[0], policy.forward(batch)[0])
+
+
+def test_loading_runs_no_pickle(trained, tmp_path, monkeypatch):
+    policy, _ = trained
+    policy.save_pretrained(tmp_path)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("pickle must not run when loading a policy")
+
+    monkeypatch.setattr(torch, "load", refuse)
+    monkeypatch.setattr(pickle, "load", refuse)
+    monkeypatch.setattr(pickle, "loads", refuse)
+    ErraCoarsePolicy.from_pretrained(tmp_path)
+
+
+def test_loading_another_policy_type_is_a_clear_error(tmp_path):
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    ACTConfig(device="cpu").save_pretrained(tmp_path)
+    with pytest.raises(ValueError, match="'act' policy checkpoint, not 'erra_coarse'"):
+        ErraCoarsePolicy.from_pretrained(tmp_path)
+
+
+def test_loading_a_directory_without_assets_is_a_clear_error(tmp_path):
+    tiny_config().save_pretrained(tmp_path)
+    with pytest.raises(FileNotFoundError, match="not a checkpoint saved by ErraCoarsePolicy"):
+        ErraCoarsePolicy.from_pretrained(tmp_path)
+
+
+def test_hub_backbone_code_path_offline(tmp_path):
+    """A non-tiny backbone/image encoder loads with transformers' from_pretrained (here a local directory)."""
+    from transformers import CLIPVisionConfig, CLIPVisionModel, T5Config, T5ForConditionalGeneration
+
+    tok = build_tiny_tokenizer()
+    t5_dir, clip_dir = tmp_path / "t5", tmp_path / "clip"
+    T5ForConditionalGeneration(
+        T5Config(
+            vocab_size=len(tok),
+            d_model=32,
+            d_kv=8,
+            d_ff=64,
+            num_layers=1,
+            num_heads=4,
+            decoder_start_token_id=0,
+        )
+    ).save_pretrained(t5_dir)
+    tok.save_pretrained(t5_dir)
+    CLIPVisionModel(
+        CLIPVisionConfig(
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            image_size=32,
+            patch_size=16,
+        )
+    ).save_pretrained(clip_dir)
+    cfg = ErraCoarseConfig(
+        device="cpu", backbone=str(t5_dir), image_encoder=str(clip_dir), input_features=dict(INPUTS)
+    )
+    policy = ErraCoarsePolicy(cfg)
+    assert trainable_groups(policy) == {"prompt", "image_projection", "tactile_embedding"}
+    out = policy.predict_next_step(["Please cut the apple"], random_depth(1), [0], constrained=True)
+    assert is_step(out[0])
+    policy.save_pretrained(tmp_path / "saved")
+    loaded = ErraCoarsePolicy.from_pretrained(tmp_path / "saved")
+    assert loaded.predict_next_step(["Please cut the apple"], random_depth(1), [0], constrained=True) == out
+
+
+# ---------------------------------------------------------------------------------------- decoding
+
+
+def test_constrained_decoding_yields_only_valid_steps(policy):
+    rng = np.random.default_rng(0)
+    instructions = ["Please cut the apple", "Please clean the table", "xyzzy plugh", "Open the drawer"] * 4
+    tactile = rng.integers(0, 2, len(instructions))
+    out = policy.predict_next_step(instructions, random_depth(len(instructions)), tactile, constrained=True)
+    assert all(is_step(s) for s in out), out
+
+
+def test_constrained_infer_all_yields_valid_plans():
+    torch.manual_seed(1)
+    policy = ErraCoarsePolicy(tiny_config(plan_mode="infer_all", max_target_tokens=40)).eval()
+    plans = policy.predict_plan(
+        ["Please put the can into the drawer"] * 6, random_depth(6), [0, 1] * 3, constrained=True
+    )
+    for plan in plans:
+        assert plan[-1] == DONE and plan.count(DONE) == 1 and all(is_step(s) for s in plan), plan
+    assert (
+        policy.predict_next_step(["Please cut the apple"], random_depth(1), [0], constrained=True)[0]
+        in all_steps()
+    )
+    loss, _ = policy.forward(batch_of([f for ep in make_episodes(2) for f in ep]))
+    assert torch.isfinite(loss)
+
+
+@pytest.mark.parametrize("mode, budget", [("next_step", 20), ("infer_all", 30), ("infer_all", 160)])
+def test_grammar_random_walks_are_valid(mode, budget):
+    tok = build_tiny_tokenizer()
+    grammar = GrammarConstraint(tok, mode, budget, decoder_start_token_id=0)
+    rng = random.Random(0)
+    for _ in range(100):
+        ids = [0]
+        while ids[-1] != tok.eos_token_id:
+            ids.append(rng.choice(grammar.allowed(0, ids)))
+            assert len(ids) - 1 <= budget
+        text = canonical_text(tok.decode(ids, skip_special_tokens=True), mode)
+        if mode == "next_step":
+            assert is_step(text), text
+        else:
+            steps = split_plan(text)
+            assert steps[-1] == DONE and steps.count(DONE) == 1 and all(is_step(s) for s in steps), text
+
+
+def test_canonical_text_restores_the_grammar_spelling():
+    assert canonical_text("open the drawer", "next_step") == "Open the drawer"
+    assert canonical_text("grasp the can ; done", "infer_all") == "Grasp the can; Done"
+    assert canonical_text("fly away", "next_step") == "fly away"
+
+
+# ---------------------------------------------------------------------------------------- bad input
+
+
+def test_instruction_edge_cases_get_an_answer(policy):
+    depth = random_depth(4)
+    long = " ".join(["please put the can into the drawer"] * 20)
+    with pytest.warns(UserWarning, match="truncated"):
+        out = policy.predict_next_step(
+            [long, "Bitte öffne die Schublade 抽屉 🙂", "Please yeet the zorblax", "a"], depth, [0, 1, 0, 1]
+        )
+    assert len(out) == 4 and all(isinstance(s, str) for s in out)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        policy.predict_next_step(["Please cut the apple"], depth[:1], [1])
+
+
+@pytest.mark.parametrize(
+    "instructions, match",
+    [
+        ([""], "empty strings"),
+        (["   "], "empty strings"),
+        ("Please cut the apple", "list of strings"),
+        ([], "empty"),
+        ([3], "list of strings"),
+    ],
+)
+def test_bad_instructions_raise(policy, instructions, match):
+    with pytest.raises(ValueError, match=match):
+        policy.predict_next_step(instructions, random_depth(1), [0])
+
+
+@pytest.mark.parametrize(
+    "depth, match",
+    [
+        (np.zeros((1, 240), np.float32), r"\(B, H, W\)"),
+        (np.zeros((1, 3, 240, 320), np.float32), r"\(B, 1, H, W\)"),
+        (np.zeros((2, 240, 320), np.float32), "B=1"),
+        (np.full((1, 240, 320), 900, np.uint16), "dtype uint16"),
+        (torch.full((1, 240, 320), 900, dtype=torch.int32), "millimetres"),
+        (np.full((1, 240, 320), np.nan, np.float32), "NaN"),
+        (np.full((1, 240, 320), 900.0, np.float32), "looks like millimetres"),
+        ([[0.5]], "float array/tensor"),
+    ],
+)
+def test_bad_depth_raises(policy, depth, match):
+    with pytest.raises(ValueError, match=match):
+        policy.predict_next_step(["Please cut the apple"], depth, [0])
+
+
+@pytest.mark.parametrize("tactile", [[2], [0.5], [-1], [[0, 1]], [0, 1], [[[0]]], "x", None])
+def test_bad_tactile_raises(policy, tactile):
+    with pytest.raises(ValueError, match="tactile"):
+        policy.predict_next_step(["Please cut the apple"], random_depth(1), tactile)
+
+
+def test_tactile_forms_accepted(policy):
+    depth = random_depth(2)
+    base = policy.predict_next_step(["Please cut the apple"] * 2, depth, [0, 1])
+    for form in (np.array([0, 1]), torch.tensor([[0.0], [1.0]]), [False, True]):
+        assert policy.predict_next_step(["Please cut the apple"] * 2, depth, form) == base
+    assert (
+        policy.predict_next_step(["Please cut the apple"] * 2, torch.from_numpy(depth)[:, None], [0, 1])
+        == base
+    )
+
+
+def test_depth_unit_mismatch_in_batches_is_caught(policy):
+    frames = [f for ep in make_episodes(1) for f in ep]
+    batch = batch_of(frames)
+    batch[DEPTH_KEY] = batch[DEPTH_KEY] / 1000.0  # metres while the config says mm
+    with pytest.raises(ValueError, match="depth_unit"):
+        policy.forward(batch)
+    with pytest.raises(ValueError, match="tactile"):
+        policy.forward(batch_of(frames) | {STATE_KEY: torch.full((len(frames), 1), 3.0)})
+    no_state = {k: v for k, v in batch_of(frames).items() if k != STATE_KEY}
+    with pytest.raises(ValueError, match="observation.state"):
+        policy.forward(no_state)
+    with pytest.raises(ValueError, match="observation.next_step"):
+        policy.forward({k: v for k, v in batch_of(frames).items() if k != NEXT_STEP_KEY})
+
+
+def test_missing_label_for_infer_all_is_a_clear_error():
+    class Meta:
+        features = {NEXT_STEP_KEY: {}}
+        repo_id = "x/y"
+        tasks = None
+
+    with pytest.raises(ValueError, match="observation.remaining_plan"):
+        ErraCoarsePolicy(tiny_config(plan_mode="infer_all"), dataset_meta=Meta())
+
+
+# ---------------------------------------------------------------------------------------- lerobot-train
+
+
+def load_checkpoint(path):
+    from lerobot.policies import make_pre_post_processors
+
+    policy = ErraCoarsePolicy.from_pretrained(path)
+    pre, post = make_pre_post_processors(
+        policy.config,
+        pretrained_path=str(path),
+        preprocessor_overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+            "normalizer_processor": {
+                "features": policy.config.input_features,
+                "norm_map": policy.config.normalization_mapping,
+            },
+        },
+    )
+    return policy, pre, post
+
+
+def test_lerobot_train_cli_writes_a_loadable_checkpoint(coarse_dataset_root, tmp_path, monkeypatch):
+    """The issue's command, through lerobot-train's own entry point (draccus CLI + plugin discovery)."""
+    from lerobot.scripts.lerobot_train import train
+
+    out = tmp_path / "out"
+    argv = [
+        "lerobot-train",
+        "--policy.discover_packages_path=erra_hub.policies",
+        "--policy.type=erra_coarse",
+        "--dataset.repo_id=local/erra-coarse-synthetic",
+        f"--dataset.root={coarse_dataset_root}",
+        "--dataset.use_imagenet_stats=false",
+        "--policy.push_to_hub=false",
+        f"--output_dir={out}",
+        "--steps=2",
+        "--batch_size=4",
+        "--policy.backbone=tiny",
+        "--policy.image_encoder=tiny",
+        "--policy.device=cpu",
+        "--num_workers=0",
+        "--log_freq=1",
+        "--save_freq=2",
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    train()
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    policy, pre, _ = load_checkpoint(ckpt)
+    assert policy.config.backbone == "tiny" and sorted(policy.config.input_features) == sorted(INPUTS)
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("local/erra-coarse-synthetic", root=coarse_dataset_root)
+    item = ds[0]
+    assert item["task"] and item[NEXT_STEP_KEY] and item[DEPTH_KEY].shape == (1, 240, 320)
+    obs = pre({k: item[k] for k in (DEPTH_KEY, STATE_KEY, "task")})
+    text = policy.generate_text(obs)
+    assert isinstance(text, str)
+    assert policy.select_action(obs).shape == (1, 1)
+
+
+def test_erra_train_coarse_defaults(coarse_dataset_root, tmp_path, monkeypatch):
+    """erra-train-coarse: plugin imported, policy type defaulted, train split only, steps from epochs."""
+    from erra_hub.scripts import erra_train_coarse
+
+    out = tmp_path / "out"
+    argv = [
+        "erra-train-coarse",
+        "--dataset.repo_id=local/erra-coarse-synthetic",
+        f"--dataset.root={coarse_dataset_root}",
+        f"--output_dir={out}",
+        "--batch_size=16",
+        "--policy.backbone=tiny",
+        "--policy.image_encoder=tiny",
+        "--policy.device=cpu",
+        "--policy.num_epochs=1",
+        "--num_workers=0",
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    erra_train_coarse.main()
+    train_cfg = json.loads(
+        (out / "checkpoints" / "last" / "pretrained_model" / "train_config.json").read_text()
+    )
+    train_episodes = erra_train_coarse.split_episodes(coarse_dataset_root)
+    assert train_cfg["dataset"]["episodes"] == train_episodes == [0, 2, 4, 6]
+    assert train_cfg["dataset"]["use_imagenet_stats"] is False
+    assert train_cfg["policy"]["type"] == "erra_coarse"
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    lengths = LeRobotDatasetMetadata("local/erra-coarse-synthetic", root=coarse_dataset_root).episodes[
+        "length"
+    ]
+    frames = sum(int(lengths[i]) for i in train_episodes)
+    assert train_cfg["steps"] == -(-frames // 16)
+    load_checkpoint(out / "checkpoints" / "last" / "pretrained_model")
