@@ -10,7 +10,7 @@ names, so one blueprint fits all:
     world/target            Arrows3D: the commanded gripper pose (approach + yaw), one per primitive
     plots/tactile           Scalars: the tactile bit, one per observation
     plots/action            Scalars (5,): the discrete action bins (x, y, z, yaw, close)
-    plots/events/<kind>     Scalars markers: success, failure, slip, object_added, ...
+    plots/events/<kind>     Scalars markers: success, failure, slip, human_add, ...
     language/instruction    TextLog: the instruction, once
     language/steps          TextLog: the action-language step, one per decision
     language/actions        TextLog (DEBUG): each primitive's bins and target pose

@@ -36,7 +36,8 @@ APPLICATION_ID = "erra_hub"
 
 # Event kinds with a style in the viewer; any other string is logged as a warning.
 SUCCESS, FAILURE = "success", "failure"  # the episode's outcome
-SLIP, OBJECT_ADDED = "slip", "object_added"  # perturbations (DESIGN section 7)
+# Perturbations (DESIGN section 7), as ``erra_hub.eval.perturbations`` names them ("slip:<key>", "human_add:<key>").
+SLIP, OBJECT_ADDED = "slip", "human_add"
 STEP_SUCCESS, STEP_FAILED = "step_success", "step_failed"  # one action-language step's skill
 # kind -> (TextLog level, RGB, marker shape)
 _EVENT_STYLE: dict[str, tuple[str, tuple[int, int, int], str]] = {
@@ -44,6 +45,7 @@ _EVENT_STYLE: dict[str, tuple[str, tuple[int, int, int], str]] = {
     FAILURE: ("ERROR", (230, 50, 50), "Cross"),
     SLIP: ("WARN", (250, 160, 20), "Diamond"),
     OBJECT_ADDED: ("WARN", (60, 140, 250), "Plus"),
+    "object_added": ("WARN", (60, 140, 250), "Plus"),
     STEP_SUCCESS: ("INFO", (120, 220, 140), "Circle"),
     STEP_FAILED: ("WARN", (240, 120, 120), "Down"),
 }
@@ -270,6 +272,11 @@ class EpisodeLogger:
         else:
             self.rr.set_time(bp.PRIMITIVE_TIMELINE, sequence=self._primitive, recording=self.rec)
 
+    @property
+    def decision(self) -> int:
+        """The decision index of the last logged frame."""
+        return self._decision
+
     # -- per episode -------------------------------------------------------------------------------
     def set_camera(self, camera: CameraModel) -> None:
         """Logs the camera pose and intrinsics (static) and uses it for the point cloud."""
@@ -323,7 +330,8 @@ class EpisodeLogger:
             primitive: global primitive index in the episode (primitives executed before this
                 frame's action), the ``primitive`` timeline; ``None`` where there is none (coarse pairs).
             depth_m: (H, W) float32 depth in metres (also (H, W, 1) or (1, H, W)). The very same
-                array object as the previous call's is not logged again.
+                array object as the previous call's is the same observation: neither it nor
+                ``tactile`` is logged again.
             tactile: the tactile bit, 0 or 1 (a number or a (1,) array).
             instruction: the task instruction; logged to ``language/instruction`` when it changes.
             action_language: the action-language step decided at this frame: one ``language/steps``
@@ -335,13 +343,15 @@ class EpisodeLogger:
             target_pose: the commanded pose: an ``erra_hub.tasks.actions.TargetPose`` or (4,)
                 x_m, y_m, z_m, yaw_rad; default: ``action_to_pose(action)``.
             events: event strings, ``"kind"`` or ``"kind: detail"``; kinds with a style are
-                ``success``, ``failure``, ``slip``, ``object_added``, ``step_success``, ``step_failed``.
+                ``success``, ``failure``, ``slip``, ``human_add`` (or ``object_added``), ``step_success``,
+                ``step_failed``.
         """
         self._set_time(decision, primitive)
-        if depth_m is not None and depth_m is not self._last_depth:
+        same_observation = depth_m is not None and depth_m is self._last_depth
+        if depth_m is not None and not same_observation:
             self._log_depth(depth_m)
             self._last_depth = depth_m
-        if tactile is not None:
+        if tactile is not None and not same_observation:
             self._log(bp.TACTILE_ENTITY, self.rr.Scalars(float(np.asarray(tactile).reshape(-1)[0])))
         if instruction is not None and instruction != self.instruction:
             self.instruction = instruction

@@ -6,7 +6,7 @@ import socket
 
 import numpy as np
 import pytest
-from viz_helpers import read_rows
+from viz_helpers import column, read_rows
 
 from erra_hub.scripts.erra_viz import main
 from erra_hub.viz import blueprint as bp
@@ -88,3 +88,32 @@ def test_camera_backprojection_matches_the_scene(world):
     assert np.abs(CameraModel.nominal().view - cam.view).max() < 0.01  # randomisation is millimetres
     with pytest.raises(ValueError, match="depth must have shape"):
         cam.backproject(np.zeros((10, 10)))
+
+
+@pytest.mark.parametrize("kind", ["slip", "human_add"])
+def test_eval_agent_loop_with_perturbation(world, tmp_path, kind):
+    """The evaluation's agent loop calls ``logger.decision``/``logger.primitive``: ``EvalViz`` logs its
+    perturbation events when they happen, each observation once, and the outcome."""
+    from erra_hub.envs.episode import Episode
+    from erra_hub.eval.agents import ErraAgent, OraclePlanner, OracleSkills
+    from erra_hub.eval.perturbations import HumanAdd, Slip
+    from erra_hub.viz.hooks import EvalViz
+
+    task, seed = ("place_into_bin", 1) if kind == "slip" else ("clean_table", 3)
+    ep = Episode(world, task, seed)
+    pert = Slip(seed=1, p=1.0) if kind == "slip" else HumanAdd(seed=3, task_id=task)
+    path = tmp_path / f"{kind}.rrd"
+    with viz_logger.EpisodeLogger.open(f"{task}/seed{seed}", viz_logger.VizSink(save=path)) as logger:
+        viz = EvalViz(logger, ep, pert)
+        trial = ErraAgent(OraclePlanner(), OracleSkills()).run(ep, ep.instruction, pert, logger=viz)
+        viz.finish(trial.success, trial.failure)
+    assert trial.events  # (with every transport slipping, the slip trial may run out of budget)
+    rows = read_rows(path)
+    assert len(rows[bp.STEPS_ENTITY]) == len(trial.steps)
+    assert len(rows[bp.TARGET_ENTITY]) == trial.primitives
+    observations = 1 + trial.primitives + (kind == "human_add")  # a person's object is a new observation
+    assert len(rows[bp.DEPTH_ENTITY]) == len(rows[bp.TACTILE_ENTITY]) == observations
+    assert len(rows[f"{bp.EVENT_MARKERS}/{kind}"]) == len(trial.events)
+    texts = [t[0] for t in column(rows[bp.EVENTS_ENTITY], "TextLog:text")]
+    assert texts[-1].split(":")[0] == ("SUCCESS" if trial.success else "FAILURE")
+    assert any(t.startswith(f"{kind.upper()}: ") for t in texts)

@@ -20,11 +20,10 @@ RERUN_CLI = Path(sys.executable).with_name("rerun")
 def test_entities_and_entry_counts(logged_episode):
     r, rows = logged_episode.result, read_rows(logged_episode.path)
     assert r.success and r.decisions == 3 and r.primitives == 4
-    frames = r.decisions + r.primitives
     expected = {
         bp.DEPTH_ENTITY: len(logged_episode.depths),  # each observation once: r.primitives + 1
         bp.POINTS_ENTITY: len(logged_episode.depths),
-        bp.TACTILE_ENTITY: frames,
+        bp.TACTILE_ENTITY: len(logged_episode.depths),  # with its observation
         bp.STEPS_ENTITY: r.decisions,
         bp.PLAN_ENTITY: r.decisions,
         bp.INSTRUCTION_ENTITY: 1,
