@@ -41,16 +41,19 @@ class Perturbation:
 class Slip(Perturbation):
     """With probability ``p`` per transport, the held object is released halfway to its destination."""
 
-    def __init__(self, seed: int, p: float = 0.2):
+    def __init__(self, seed: int, p: float = 0.2, max_slips: int | None = None):
         super().__init__(seed)
         if not 0.0 <= p <= 1.0:
             raise ValueError(f"slip probability must be in [0, 1], got {p}")
         self.p = p
+        self.max_slips = max_slips
 
     def before_step(self, episode: Episode, step: Step) -> None:
         world = episode.world
         held = world.held_key()
         if step.skill not in _PLACE or held is None or self.rng.random() >= self.p:
+            return
+        if self.max_slips is not None and len(self.events) >= self.max_slips:
             return
         target = action_to_pose(oracle_action(world, start_skill(world, step.text), 0))
         tcp = world.robot.tcp_position()

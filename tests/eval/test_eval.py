@@ -1,6 +1,5 @@
 import json
 
-import numpy as np
 import pytest
 
 from erra_hub.envs.episode import Episode
@@ -52,14 +51,16 @@ def test_infer_all_with_wrong_first_step_fails(world):
 
 def test_slip_drops_the_object_and_the_closed_loop_recovers(world):
     ep = Episode(world, "put_into_drawer", 1)
-    slip = Slip(seed=1, p=1.0)
+    slip = Slip(seed=1, p=1.0, max_slips=1)
     r = ErraAgent(OraclePlanner(), OracleSkills()).run(ep, ep.instruction, slip)
     assert any(e.startswith("slip:") for e in r.events)
     assert r.steps.count("Grasp the " + ep.task.slot_name(world)) >= 2  # re-grasped after the slip
     assert r.success and r.recovered
-    # Infer-all cannot replan: with every transport slipping, its fixed plan fails.
+    # Infer-all cannot replan: after the same slip its fixed plan fails.
     ep = Episode(world, "put_into_drawer", 1)
-    r = InferAllAgent(OraclePlanner(), OracleSkills()).run(ep, ep.instruction, Slip(seed=1, p=1.0))
+    r = InferAllAgent(OraclePlanner(), OracleSkills()).run(
+        ep, ep.instruction, Slip(seed=1, p=1.0, max_slips=1)
+    )
     assert r.events and not r.success
 
 
@@ -174,4 +175,3 @@ def test_erra_eval_cli_exit_code_2(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--tasks", "fly"])
     assert e.value.code == 2
-    del np
