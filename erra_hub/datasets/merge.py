@@ -14,9 +14,11 @@ Only when every kind is in place is the work directory removed.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import os
 import shutil
+import warnings
 from pathlib import Path
 
 from erra_hub.constants import SEED_KEY, TASK_ID_KEY
@@ -39,14 +41,23 @@ def _datasets_cache(path: Path):
     copies them into the Hugging Face datasets cache; keep that copy in the work dir and delete it."""
     import datasets
 
-    old = datasets.config.HF_DATASETS_CACHE
-    datasets.config.HF_DATASETS_CACHE = Path(path)
+    hf_tqdm = importlib.import_module("datasets.utils.tqdm")  # the module (datasets.utils.tqdm is a class)
+
+    old_cache, old_env = datasets.config.HF_DATASETS_CACHE, hf_tqdm.HF_DATASETS_DISABLE_PROGRESS_BARS
     bars = datasets.is_progress_bar_enabled()
-    datasets.disable_progress_bars()  # one "Map" bar per part otherwise; LeRobot's own bars stay
+    datasets.config.HF_DATASETS_CACHE = Path(path)
+    # Two datasets bars per part otherwise ("Generating train split", "Map"). Pinned like the
+    # HF_DATASETS_DISABLE_PROGRESS_BARS variable would, because LeRobot's SuppressProgressBars re-enables
+    # them on exit. LeRobot's own bars (validate, copy) stay.
+    datasets.disable_progress_bars()
+    hf_tqdm.HF_DATASETS_DISABLE_PROGRESS_BARS = True
     try:
-        yield
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Cannot enable progress bars")
+            yield
     finally:
-        datasets.config.HF_DATASETS_CACHE = old
+        hf_tqdm.HF_DATASETS_DISABLE_PROGRESS_BARS = old_env
+        datasets.config.HF_DATASETS_CACHE = old_cache
         if bars:
             datasets.enable_progress_bars()
         shutil.rmtree(path, ignore_errors=True)

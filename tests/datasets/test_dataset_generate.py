@@ -188,3 +188,13 @@ def test_resume_of_a_finished_run_changes_nothing(both_root):
     )  # fmt: skip
     assert rc == 0
     assert {p: p.stat().st_mtime_ns for p in both_root.rglob("*") if p.is_file()} == files
+
+
+def test_lerobot_dataset_viz_writes_an_rrd(both_root, tmp_path):
+    """What ``lerobot-dataset-viz --repo-id lab/erra-rollouts --root ... --episode-index 0 --save 1`` runs."""
+    pytest.importorskip("rerun")
+    from lerobot.scripts.lerobot_dataset_viz import visualize_dataset
+
+    ds = load(both_root, "rollouts", episodes=[0])
+    rrd = visualize_dataset(ds, episode_index=0, num_workers=0, save=True, output_dir=tmp_path)
+    assert rrd is not None and rrd.is_file() and rrd.stat().st_size > 10_000

@@ -130,6 +130,8 @@ def test_interrupt_inside_finalize_then_resume(tmp_path, monkeypatch):
     calls = []
 
     def close_then_interrupt(self):
+        if getattr(self, "_finalized", False):
+            return None
         calls.append(1)
         if len(calls) == 2:  # the second part: the parquet writer is closed, the metadata is not
             self.close_writer()
