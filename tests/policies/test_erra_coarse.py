@@ -342,6 +342,33 @@ def test_hub_backbone_code_path_offline(tmp_path):
 # ---------------------------------------------------------------------------------------- decoding
 
 
+@pytest.mark.parametrize("constrained", [False, True])
+def test_greedy_decode_matches_transformers_generate(trained, constrained):
+    """The policy's decoding loop gives exactly the tokens of peft/transformers ``generate``."""
+    policy, _ = trained
+    frames = [f for ep in make_episodes(4, seed=301) for f in ep]
+    b = batch_of(frames)
+    instructions, depth_m, tactile = policy._inputs_from_batch(b)
+    embeds, mask = policy._encoder_inputs(instructions, depth_m, tactile)
+    base = policy.t5.get_base_model()
+    with torch.no_grad():
+        enc = base.get_encoder()(inputs_embeds=embeds, attention_mask=mask)
+        extra = {"prefix_allowed_tokens_fn": policy.grammar().allowed} if constrained else {}
+        reference = policy.t5.generate(
+            input_ids=mask[:, :1],  # peft requires it; transformers only reads the batch size here
+            encoder_outputs=enc,
+            attention_mask=mask,
+            max_new_tokens=policy.config.max_target_tokens,
+            do_sample=False,
+            num_beams=1,
+            decoder_start_token_id=base.config.decoder_start_token_id,
+            eos_token_id=policy.tokenizer.eos_token_id,
+            pad_token_id=policy.tokenizer.pad_token_id,
+            **extra,
+        )[:, 1:]
+    assert torch.equal(policy.greedy_decode(enc, mask, constrained), reference)
+
+
 def test_constrained_decoding_yields_only_valid_steps(policy):
     rng = np.random.default_rng(0)
     instructions = ["Please cut the apple", "Please clean the table", "xyzzy plugh", "Open the drawer"] * 4

@@ -90,7 +90,7 @@ def _load_t5(config: ErraCoarseConfig, assets: Path | None, tokenizer) -> nn.Mod
         t5_config = T5Config(
             vocab_size=len(tokenizer),
             d_model=config.tiny_d_model,
-            d_kv=config.tiny_d_model // config.tiny_num_heads,  # peft's prefix shape assumes this
+            d_kv=config.tiny_d_model // config.tiny_num_heads,
             d_ff=config.tiny_d_ff,
             num_layers=config.tiny_num_layers,
             num_decoder_layers=config.tiny_num_layers,
@@ -190,6 +190,11 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             num_virtual_tokens=config.num_virtual_tokens,
             prefix_projection=True,  # Embedding -> Linear -> Tanh -> Linear: the paper's 2-layer MLP
             encoder_hidden_size=config.prefix_hidden_size,
+            # peft would derive the key/value width from d_model; T5 v1.1 small (flan-t5-small, t5-small-lm-adapt)
+            # has num_heads * d_kv = 384 != d_model = 512, so give the attention shape explicitly.
+            num_layers=t5.config.num_decoder_layers,
+            num_attention_heads=t5.config.num_heads,
+            token_dim=t5.config.num_heads * t5.config.d_kv,
         )
         self.t5 = get_peft_model(t5, prefix)  # freezes every T5 weight, adds the trainable prompt encoder
         self.image_encoder = _load_clip_vision(config, assets)
@@ -516,27 +521,56 @@ class ErraCoarsePolicy(PreTrainedPolicy):
     ) -> list[str]:
         constrained = self.config.constrained_decoding if constrained is None else constrained
         embeds, mask = self._encoder_inputs(instructions, depth_m, tactile)
-        base = self.t5.get_base_model()
-        encoder_outputs = base.get_encoder()(inputs_embeds=embeds, attention_mask=mask)
-        kwargs: dict[str, Any] = {}
-        if constrained:
-            kwargs["prefix_allowed_tokens_fn"] = self.grammar().allowed
-        ids = self.t5.generate(
-            # peft's generate insists on input_ids for prompt-learning models; with encoder_outputs given,
-            # transformers reads only its batch size and device (the encoder already ran on the embeddings).
-            input_ids=mask[:, :1],
-            encoder_outputs=encoder_outputs,
-            attention_mask=mask,
-            max_new_tokens=self.config.max_target_tokens,
-            do_sample=False,
-            num_beams=1,
-            decoder_start_token_id=base.config.decoder_start_token_id,
-            eos_token_id=self.tokenizer.eos_token_id,
-            pad_token_id=self.tokenizer.pad_token_id,
-            **kwargs,
-        )
+        encoder_outputs = self.t5.get_base_model().get_encoder()(inputs_embeds=embeds, attention_mask=mask)
+        ids = self.greedy_decode(encoder_outputs, mask, constrained)
         texts = self.tokenizer.batch_decode(ids, skip_special_tokens=True)
         return [canonical_text(t, self.config.plan_mode) for t in texts]
+
+    @torch.no_grad()
+    def greedy_decode(self, encoder_outputs: Any, attention_mask: Tensor, constrained: bool) -> Tensor:
+        """Greedy decoding with peft's soft prompts; the same tokens as ``self.t5.generate`` (tested).
+
+        Does what ``PeftModelForSeq2SeqLM.generate`` does for prefix tuning (the prompt's key/value cache from
+        ``get_prompt`` at the first step, then T5's own KV cache) without ``generate``'s per-call set-up,
+        which costs more than the whole decision for the tiny model on CPU. With ``constrained``, tokens
+        outside the action-language grammar get -inf before the argmax (``prefix_allowed_tokens_fn``'s rule).
+
+        Args:
+            encoder_outputs: the T5 encoder's output on (Lambda_e, T_e, I_e, </s>), (B, L, d_model).
+            attention_mask: (B, L) encoder mask.
+            constrained: restrict to the grammar.
+
+        Returns:
+            (B, n) generated ids (after the decoder start token), rows padded after their eos.
+        """
+        base = self.t5.get_base_model()
+        b = attention_mask.shape[0]
+        eos, pad = self.tokenizer.eos_token_id, self.tokenizer.pad_token_id
+        grammar = self.grammar() if constrained else None
+        tokens = torch.full((b, 1), base.config.decoder_start_token_id, dtype=torch.long, device=self.device)
+        finished = torch.zeros(b, dtype=torch.bool, device=self.device)
+        cache = self.t5.get_prompt(b)  # EncoderDecoderCache: the prefix in every decoder self-attention layer
+        for _ in range(self.config.max_target_tokens):
+            out = base(
+                encoder_outputs=encoder_outputs,
+                attention_mask=attention_mask,
+                decoder_input_ids=tokens[:, -1:],
+                past_key_values=cache,
+                use_cache=True,
+            )
+            cache = out.past_key_values
+            logits = out.logits[:, -1].float()
+            if grammar is not None:
+                allowed = torch.full_like(logits, float("-inf"))
+                for i in range(b):
+                    allowed[i, grammar.allowed(i, tokens[i].tolist())] = 0.0
+                logits = logits + allowed
+            nxt = torch.where(finished, torch.full_like(finished, pad, dtype=torch.long), logits.argmax(-1))
+            tokens = torch.cat([tokens, nxt[:, None]], dim=1)
+            finished |= nxt == eos
+            if bool(finished.all()):
+                break
+        return tokens[:, 1:]
 
 
 # --------------------------------------------------------------------------------- input checks
