@@ -56,7 +56,7 @@ class GenerateConfig:
     episodes_per_task: int = 300
     split: str = "train"  # train (even seeds) | test (odd seeds)
     seed_start: int = 0  # episode i of a task has seed episode_seed(split, seed_start + i)
-    keep_failures: bool = False  # rollouts: keep failed oracle episodes too (marked by episode_success)
+    keep_failures: bool = False  # keep failed oracle episodes too (marked by episode_success)
     # Where
     repo_id: str | None = None  # one dataset only; default <namespace>/erra-coarse-pairs or erra-rollouts
     namespace: str = "lab"

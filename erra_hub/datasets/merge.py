@@ -145,8 +145,7 @@ def merge_kind(
         sources = [p for p, led in zip(parts, ledgers, strict=True) if led["counts"][kind]["episodes"] > 0]
         if not sources:
             n = sum(len(led["episodes"]) for led in ledgers)
-            hint = " (pass --keep-failures to keep failed episodes)" if kind == ROLLOUTS else ""
-            raise MergeError(f"no {kind} episode was kept out of {n}{hint}")
+            raise MergeError(f"no {kind} episode was kept out of {n} (pass --keep-failures to keep failed ones)")
         with _datasets_cache(layout.work / "hf-datasets-cache"):
             aggregate_datasets(
                 repo_ids=[f"{spec.repo_id(kind)}-{p.name}" for p in sources],

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from erra_hub.constants import FPS, ROBOT_TYPE
-from erra_hub.datasets.features import COARSE, ROLLOUTS, features_for
+from erra_hub.datasets.features import COARSE, features_for
 from erra_hub.datasets.recorder import RecordedEpisode, record_episode
 from erra_hub.datasets.spec import PART_FILE, GenerationSpec, Layout, Part
 from erra_hub.sim.world import World
@@ -49,14 +49,14 @@ def _write_json_atomic(path: Path, obj) -> None:
 
 
 def _keep(kind: str, rec: RecordedEpisode, spec: GenerationSpec) -> bool:
+    """Only successful oracle episodes, unless ``keep_failures``; the same rule for both datasets.
+
+    A failed episode's pairs are correctly labelled, but an episode that runs out of its decision budget
+    repeats one step (e.g. 18 x "Grasp an object"), which would skew the planner's data; recovery states
+    inside successful episodes (a failed grasp, then a retry) are kept either way.
+    """
     frames = rec.coarse if kind == COARSE else rec.rollouts
-    if not frames:
-        return False
-    if kind == ROLLOUTS:
-        return rec.success or spec.keep_failures
-    # Coarse pairs are kept from every episode: each label is the oracle's answer for the state it was
-    # recorded in, and the states after a failed skill are exactly the recovery cases the planner needs.
-    return True
+    return bool(frames) and (rec.success or spec.keep_failures)
 
 
 def _episode_entry(rec: RecordedEpisode, episode: int) -> dict:

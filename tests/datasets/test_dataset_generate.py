@@ -198,3 +198,35 @@ def test_lerobot_dataset_viz_writes_an_rrd(both_root, tmp_path):
     ds = load(both_root, "rollouts", episodes=[0])
     rrd = visualize_dataset(ds, episode_index=0, num_workers=0, save=True, output_dir=tmp_path)
     assert rrd is not None and rrd.is_file() and rrd.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("keep", [False, True])
+def test_failed_episodes_are_left_out_unless_kept(tmp_path, monkeypatch, keep):
+    """The oracle fails seed 2 (forced): by default neither dataset holds it; --keep-failures marks it."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from erra_hub.datasets import recorder
+
+    real = recorder.run_oracle_episode
+
+    def failing(world, task_id, seed, **hooks):
+        out = real(world, task_id, seed, **hooks)
+        out.success = out.success and seed != 2
+        return out
+
+    monkeypatch.setattr(recorder, "run_oracle_episode", failing)
+    root = tmp_path / "out"
+    flags = ["--keep-failures"] if keep else []
+    rc = run_cli(
+        "--dataset", "both", "--tasks", "open_drawer", "--episodes-per-task", "2", "--workers", "1",
+        "--root", str(root), *flags,
+    )  # fmt: skip
+    assert rc == 0
+    for kind in ("coarse", "rollouts"):
+        led = ledger(root, kind)
+        ds = LeRobotDataset(REPO[kind], root=root / DIRS[kind])
+        by_seed = dict(zip(column(ds, SEED_KEY), column(ds, EPISODE_SUCCESS_KEY), strict=True))
+        assert by_seed == ({0: True, 2: False} if keep else {0: True})
+        assert [e["seed"] for e in led["not_kept"]] == ([] if keep else [2])
+        card = (root / DIRS[kind] / "README.md").read_text()
+        assert ("Failed oracle episodes are included" in card) == keep
