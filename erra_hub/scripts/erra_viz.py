@@ -2,11 +2,13 @@
 
     erra-viz dataset --repo-id lab/erra-rollouts --root DIR --episode-index 0 --save out/ep0.rrd
     erra-viz episode --task put_into_drawer --seed 1 --save out/put_into_drawer_seed1.rrd
+    erra-viz tree out/put_into_drawer_seed1.rrd
 
 ``dataset`` replays one episode of ``erra-coarse-pairs`` or ``erra-rollouts``; ``episode`` runs the
 oracle planner with the scripted skills live. ``--save`` writes an ``.rrd`` without a viewer (open
 it with ``rerun OUT.rrd``); ``--spawn`` opens the native viewer; ``--serve`` serves the web viewer
-(and gRPC for ``rerun rerun+http://HOST:GRPC_PORT/proxy``) until Ctrl-C. They combine.
+(and gRPC for ``rerun rerun+http://HOST:GRPC_PORT/proxy``) until Ctrl-C; ``--save`` combines with
+either. ``tree`` prints a saved recording's entity tree (read back with Rerun's own reader).
 """
 
 from __future__ import annotations
@@ -36,7 +38,10 @@ def _add_sink_args(ap: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="erra-viz", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="erra-viz",
+        description="An ERRA episode in Rerun: depth, tactile, action language, actions, events.",
+    )
     sub = ap.add_subparsers(dest="command", required=True)
     ds = sub.add_parser("dataset", help="replay one episode of an ERRA LeRobot dataset")
     ds.add_argument("--repo-id", required=True)
@@ -47,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     ep.add_argument("--task", required=True, help="a task id (erra_hub.tasks.TASK_IDS)")
     ep.add_argument("--seed", type=int, required=True)
     _add_sink_args(ep)
+    tree = sub.add_parser("tree", help="print the entity tree of a saved .rrd")
+    tree.add_argument("rrd", type=Path)
     return ap
 
 
@@ -111,6 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
+        if args.command == "tree":
+            from erra_hub.viz.inspect import entity_tree, format_tree
+
+            print(format_tree(entity_tree(args.rrd)))
+            return 0
         summary = log_dataset(args) if args.command == "dataset" else log_live_episode(args)
     except (ValueError, FileNotFoundError, ImportError) as e:
         ap.exit(2, f"erra-viz: error: {e}\n")

@@ -52,7 +52,8 @@ _EVENT_STYLE: dict[str, tuple[str, tuple[int, int, int], str]] = {
 _OTHER_EVENT_STYLE = ("WARN", (200, 200, 200), "Asterisk")
 
 # Depth encodings: "png" = EncodedDepthImage, 16-bit PNG of millimetres (lossless on the simulator's
-# 1 mm grid, ~1/3 of raw); "mm" = DepthImage uint16 millimetres; "m" = DepthImage float32 metres.
+# 1 mm grid; ~45 KB a frame against 150 KB raw, 72 KB after the .rrd's own LZ4); "mm" = DepthImage
+# uint16 millimetres; "m" = DepthImage float32 metres.
 DEPTH_FORMATS: tuple[str, ...] = ("png", "mm", "m")
 # zlib level 1, Huffman coding only, "sub" row filter: the depth's low bits are sensor noise, which
 # LZ77 matching cannot shrink; this is ~2x faster than OpenCV's defaults and 7% smaller (45 KiB/frame).
@@ -62,11 +63,15 @@ TABLE_Z_MIN_M = -0.02  # points below the table top (floor, far plane) are not l
 APPROACH_M = 0.10  # length of the target arrow that comes down to the commanded TCP position
 YAW_ARROW_M = 0.06
 _CLOSE_RGB, _OPEN_RGB, _APPROACH_RGB = (230, 60, 60), (60, 200, 90), (80, 120, 250)
+# A file alone can wait: batching a short episode into one chunk per entity saves the ~1.5 KB each
+# chunk costs on disk (10% of a short episode's .rrd with rerun's 200 ms default); live sinks keep it.
+FILE_FLUSH_TICK_S = 10.0
+FILE_FLUSH_BYTES = 16 << 20
 
 
 @dataclass(frozen=True)
 class VizSink:
-    """Where a recording goes: any combination of an ``.rrd`` file, a spawned viewer, a served one.
+    """Where a recording goes: an ``.rrd`` file, plus or instead a spawned viewer or a served one.
 
     ``serve`` starts one gRPC server (and web viewer) per process on ``grpc_port``/``web_port``,
     shared by every recording the process opens afterwards (an evaluation worker's episodes).
@@ -94,9 +99,6 @@ class VizSink:
             raise ValueError(f"save must be a .rrd path, got {self.save!r}")
 
 
-FILE_FLUSH_TICK_S = 10.0
-FILE_FLUSH_BYTES = 16 << 20
-
 _SERVERS: dict[int, tuple[object, str]] = {}  # grpc port -> (the stream that owns the server, its URL)
 
 
@@ -122,8 +124,6 @@ def open_recording(name: str, sink: VizSink, recording_id: str | None = None):
     """
     rr = require_rerun()
     live = sink.spawn or sink.serve or sink.connect
-    # A file alone can wait: batching a whole short episode into few chunks saves the ~1.5 KiB that
-    # each chunk costs on disk (a third of a 10-step episode's .rrd with the 200 ms default).
     batching = (
         None
         if live
@@ -156,8 +156,8 @@ def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
         d = d.reshape(d.shape[1:] if d.shape[0] == 1 else d.shape[:2])
     if d.ndim != 2:
         raise ValueError(f"depth must be (H, W), (H, W, 1) or (1, H, W), got shape {d.shape}")
-    # float32 holds every millimetre up to 65.535 m exactly enough for rint; the simulator's depth
-    # already sits on the 1 mm grid, so this is lossless for it.
+    # float32 resolves 0.004 mm up to 65.535 m, so rint lands on the right millimetre; the simulator's
+    # depth already sits on the 1 mm grid, so this is lossless for it.
     mm = np.nan_to_num(d.astype(np.float32) * np.float32(1000.0), nan=0.0, posinf=0.0, neginf=0.0)
     np.clip(mm, 0, DEPTH_MAX_MM, out=mm)
     return np.rint(mm, out=mm).astype(np.uint16)
@@ -405,7 +405,8 @@ class EpisodeLogger:
         rr = self.rr
         mm = depth_to_mm(depth_m)
         if self.depth_range_m is None:
-            valid = mm[mm > 0]
+            sample = mm[::4, ::4]  # percentiles of every 16th pixel: the same range, 1/16 of the sort
+            valid = sample[sample > 0]
             lo, hi = np.percentile(valid, [1, 99]) / 1000.0 if valid.size else (0.0, 2.0)
             self.depth_range_m = (float(lo), float(hi))
         lo_m, hi_m = self.depth_range_m

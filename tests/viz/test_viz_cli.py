@@ -83,6 +83,15 @@ def test_camera_backprojection_matches_the_scene(world):
         lo, hi = world.aabb(key)
         near = pts[np.linalg.norm(pts[:, :2] - (lo[:2] + hi[:2]) / 2, axis=1) < 0.01]
         assert abs(near[:, 2].max() - hi[2]) < 0.01, key
+    # The oracle's grasp target (the 3D view's arrow) sits on the object's points of the cloud.
+    from erra_hub.tasks.actions import action_to_pose
+    from erra_hub.tasks.skills import oracle_action, start_skill
+
+    ctx = start_skill(world, ep.oracle_next_step())
+    targets = [action_to_pose(oracle_action(world, ctx, k)) for k in range(ctx.step.length)]
+    grasp = min(targets, key=lambda t: t.z_m)
+    near = pts[np.linalg.norm(pts[:, :2] - (grasp.x_m, grasp.y_m), axis=1) < 0.015]
+    assert (near[:, 2] > 0.01).any() and near[:, 2].max() > grasp.z_m
     rot, _ = cam.world_from_camera()
     np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-6)
     assert np.abs(CameraModel.nominal().view - cam.view).max() < 0.01  # randomisation is millimetres
@@ -117,3 +126,14 @@ def test_eval_agent_loop_with_perturbation(world, tmp_path, kind):
     texts = [t[0] for t in column(rows[bp.EVENTS_ENTITY], "TextLog:text")]
     assert texts[-1].split(":")[0] == ("SUCCESS" if trial.success else "FAILURE")
     assert any(t.startswith(f"{kind.upper()}: ") for t in texts)
+
+
+def test_tree_command(logged_episode, capsys, tmp_path):
+    assert main(["tree", str(logged_episode.path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "camera/" in out and "world/" in out
+    steps = next(line for line in out if line.strip().startswith("steps"))
+    assert f"{logged_episode.result.decisions} entries" in steps
+    with pytest.raises(SystemExit):
+        main(["tree", str(tmp_path / "none.rrd")])
+    assert "no recording at" in capsys.readouterr().err
