@@ -67,13 +67,13 @@ def policy() -> ErraCoarsePolicy:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A tiny planner trained on synthetic train seeds (even), ~10 s on one core."""
+    """A tiny planner trained on synthetic train seeds (even), ~15 s on one core."""
     torch.manual_seed(0)
     train = [f for ep in make_episodes(40, seed=0) for f in ep if f.split == "train"]
     cfg = tiny_config()
     policy = ErraCoarsePolicy(cfg)
     optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
-    steps = 80
+    steps = 120
     scheduler = cfg.get_scheduler_preset().build(optimizer, steps)
     rng = random.Random(0)
     losses = []

@@ -1,10 +1,12 @@
 """A synthetic stand-in for the coarse-pairs dataset, for tests and the CPU smoke benchmark.
 
 Not ERRA data: no simulator is involved. Two drawer/cut tasks with hand-drawn depth maps in which the
-scene state decides the next step, exactly as in the real data: whether the drawer is open (a slab in
-front of the cabinet), whether the item lies on the table or in the drawer, whether the apple is cut
-(two halves), and the tactile bit (something is held). The next step is therefore decidable only from
-(instruction, depth, tactile) together. The frames carry the same features as the real
+scene state decides the next step, as in the real data: whether the drawer is open (a slab in front of
+the cabinet), whether the item lies on the table or in the drawer, whether the fruit is cut (two
+halves), and the tactile bit. As in the paper's Fig. 3, a decision point right after a grasp looks the
+same as the one before it (the gripper has closed on the object, which has not moved yet), so only touch
+tells "Grasp the can" from "Place the can into the drawer" and "Grasp the knife" from "Cut the apple".
+The next step is therefore decidable only from (instruction, depth, tactile) together. The frames carry the same features as the real
 ``<ns>/erra-coarse-pairs`` dataset (``erra_hub.datasets.features.coarse_features``; depth as uint16
 millimetres), so the same training and evaluation code runs on both.
 """
@@ -116,7 +118,7 @@ def _drawer_episode(rng: np.random.Generator, seed: int, item: str) -> list[Fram
             _box(d, 110, 10, 110, 140, 0.80)  # the pulled-out drawer
             if placed:
                 _box(d, 140, 50, 48, 48, 0.72)
-        if not held and not placed:
+        if not placed:  # on the table, or just grasped there (same image: only touch tells)
             _box(d, iy, ix, 56, 56, 0.85)
         d += rng.normal(0, 0.002, d.shape).astype(np.float32)
         frames.append(Frame(instruction, d, int(held), nxt, join_plan(steps[k:]), "11", "long", "L3", seed))
@@ -145,8 +147,8 @@ def _cut_episode(rng: np.random.Generator, seed: int, fruit: str) -> list[Frame]
             _disc(d, cy, cx + 45, 28, 0.90)
         else:
             _disc(d, cy, cx, 40, 0.85)
-        if not held:
-            _box(d, ky, kx, 24, 150, 0.92)  # knife on the table
+        if not cut:  # the knife on the table, or just grasped there; after the cut it is away
+            _box(d, ky, kx, 24, 150, 0.92)
         d += rng.normal(0, 0.002, d.shape).astype(np.float32)
         frames.append(Frame(instruction, d, int(held), nxt, join_plan(steps[k:]), "12", "long", "L1", seed))
         if nxt == step(Skill.GRASP_NAMED, "knife"):
