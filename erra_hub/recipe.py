@@ -1,0 +1,404 @@
+"""Recipes: one YAML file per experiment, run stage by stage through the user-facing entry points.
+
+A *recipe* here is an experiment plan (generate -> train_coarse -> train_fine -> push -> evaluate ->
+report), not LeRobot's chat-message ``TrainingRecipe``. Every stage calls the same console script a user
+would call (``erra-generate``, ``erra-train-coarse``, ``lerobot-train``, ``erra-train-fine``,
+``erra-push``, ``erra-eval``) as a subprocess, writes under ``outputs/<recipe name>/<stage>/`` and
+leaves a ``.done`` marker holding the hash of its settings; a finished stage with unchanged settings is
+skipped, so an interrupted run continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import yaml
+
+STAGES = ("generate", "train_coarse", "train_fine", "push", "evaluate", "report")
+
+
+@dataclass
+class GenerateStage:
+    episodes_per_task: int = 300
+    tasks: str = "all"
+    workers: int = 2
+    seed_start: int = 0
+    coarse_repo_id: str = "lab/erra-coarse-pairs"
+    rollouts_repo_id: str = "lab/erra-rollouts"
+
+
+@dataclass
+class TrainCoarseStage:
+    args: dict[str, Any] = field(default_factory=dict)  # erra-train-coarse (lerobot-train) flags
+
+
+@dataclass
+class TrainFineStage:
+    bc_args: dict[str, Any] = field(
+        default_factory=dict
+    )  # lerobot-train flags for the BC warm start ({} = none)
+    ppo_args: dict[str, Any] = field(default_factory=dict)  # erra-train-fine flags ({} = no PPO)
+
+
+@dataclass
+class PushStage:
+    coarse_repo_id: str = "lab/erra-coarse"
+    fine_repo_id: str = "lab/erra-fine"
+    datasets: bool = True
+    to_hub: bool = False
+
+
+@dataclass
+class EvaluateStage:
+    agent: str = "erra"
+    trials_per_task: int = 500
+    tasks: str = "all"
+    split: str = "seen"
+    perturbation: str = "none"
+    workers: int = 2
+    seed_start: int = 0
+    extra: list[dict[str, Any]] = field(default_factory=list)  # further erra-eval runs (name + flags)
+
+
+@dataclass
+class Recipe:
+    name: str
+    description: str = ""
+    generate: GenerateStage = field(default_factory=GenerateStage)
+    train_coarse: TrainCoarseStage = field(default_factory=TrainCoarseStage)
+    train_fine: TrainFineStage = field(default_factory=TrainFineStage)
+    push: PushStage = field(default_factory=PushStage)
+    evaluate: EvaluateStage = field(default_factory=EvaluateStage)
+    targets: dict[str, float] = field(
+        default_factory=dict
+    )  # e.g. {"plan_success": 0.85, "task_success": 0.5}
+
+
+def _check_type(where: str, value: Any, tp: Any) -> None:
+    origin = getattr(tp, "__origin__", None)
+    base = origin or tp
+    if base is float and isinstance(value, int) and not isinstance(value, bool):
+        return
+    if base in (int, float, str, bool, dict, list):
+        ok = isinstance(value, base) and not (base is int and isinstance(value, bool))
+        if not ok:
+            raise ValueError(
+                f"recipe key {where!r} must be {base.__name__}, got {type(value).__name__} {value!r}"
+            )
+
+
+def _build(cls, data: Any, where: str):
+    if not isinstance(data, dict):
+        raise ValueError(
+            f"recipe section {where or 'top level'!r} must be a mapping, got {type(data).__name__}"
+        )
+    hints = get_type_hints(cls)
+    allowed = [f.name for f in fields(cls)]
+    kwargs = {}
+    for key, value in data.items():
+        if key not in allowed:
+            raise ValueError(f"unknown recipe key {f'{where}.{key}' if where else key!r}; allowed: {allowed}")
+        tp = hints[key]
+        if isinstance(tp, type) and hasattr(tp, "__dataclass_fields__"):
+            kwargs[key] = _build(tp, value, f"{where}.{key}" if where else key)
+        else:
+            _check_type(f"{where}.{key}" if where else key, value, tp)
+            kwargs[key] = value
+    if "name" in allowed and "name" not in kwargs and cls is Recipe:
+        raise ValueError("recipe needs a 'name'")
+    return cls(**kwargs)
+
+
+def load_recipe(path: str | Path) -> Recipe:
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"recipe not found: {path}")
+    data = yaml.safe_load(path.read_text()) or {}
+    return _build(Recipe, data, "")
+
+
+def _flags(args: dict[str, Any]) -> list[str]:
+    out = []
+    for k, v in args.items():
+        if isinstance(v, bool):
+            v = str(v).lower()
+        elif isinstance(v, (dict, list)):
+            v = json.dumps(v)
+        out.append(f"--{k}={v}")
+    return out
+
+
+def _bin(name: str) -> str:
+    cand = Path(sys.executable).parent / name
+    return str(cand) if cand.exists() else name
+
+
+class RecipeRunner:
+    def __init__(self, recipe: Recipe, out: Path | None = None):
+        self.r = recipe
+        self.out = Path(out) if out is not None else Path("outputs") / recipe.name
+        self.times: dict[str, float] = {}
+
+    # -- paths -------------------------------------------------------------------------------------
+    @property
+    def data_root(self) -> Path:
+        return self.out / "data"
+
+    def coarse_data(self) -> Path:
+        return self.data_root / self.r.generate.coarse_repo_id.split("/")[-1]
+
+    def rollouts_data(self) -> Path:
+        return self.data_root / self.r.generate.rollouts_repo_id.split("/")[-1]
+
+    def coarse_model(self) -> Path:
+        return self.out / "train_coarse" / "checkpoints" / "last" / "pretrained_model"
+
+    def fine_model(self) -> Path:
+        if self.r.train_fine.ppo_args:
+            return self.out / "train_fine" / "ppo" / "checkpoints" / "last" / "pretrained_model"
+        return self.out / "train_fine" / "bc" / "checkpoints" / "last" / "pretrained_model"
+
+    def eval_dir(self) -> Path:
+        return self.out / "eval"
+
+    # -- stage bookkeeping -------------------------------------------------------------------------
+    def _settings(self, stage: str) -> dict:
+        return asdict(getattr(self.r, stage)) if stage != "report" else {"targets": self.r.targets}
+
+    def _marker(self, stage: str) -> Path:
+        return self.out / ".stages" / f"{stage}.done"
+
+    def _digest(self, stage: str) -> str:
+        return hashlib.sha1(json.dumps(self._settings(stage), sort_keys=True).encode()).hexdigest()
+
+    def is_done(self, stage: str) -> bool:
+        m = self._marker(stage)
+        return m.exists() and json.loads(m.read_text()).get("digest") == self._digest(stage)
+
+    def _mark(self, stage: str, seconds: float) -> None:
+        m = self._marker(stage)
+        m.parent.mkdir(parents=True, exist_ok=True)
+        m.write_text(json.dumps({"digest": self._digest(stage), "seconds": seconds}))
+
+    def _run(self, cmd: list[str], log: Path, env: dict | None = None) -> None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        print(f"  $ {shlex.join(cmd)}", flush=True)
+        with log.open("a") as f:
+            f.write(f"$ {shlex.join(cmd)}\n")
+            f.flush()
+            proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})})
+        if proc.returncode != 0:
+            tail = "\n".join(log.read_text().splitlines()[-25:])
+            raise RuntimeError(
+                f"command failed (exit {proc.returncode}): {shlex.join(cmd)}\n--- {log} (tail) ---\n{tail}"
+            )
+
+    # -- stages ------------------------------------------------------------------------------------
+    def stage_generate(self) -> None:
+        g = self.r.generate
+        for kind, repo in (("coarse", g.coarse_repo_id), ("rollouts", g.rollouts_repo_id)):
+            root = self.coarse_data() if kind == "coarse" else self.rollouts_data()
+            cmd = [
+                _bin("erra-generate"),
+                f"--dataset={kind}",
+                f"--episodes_per_task={g.episodes_per_task}",
+                f"--tasks={g.tasks}",
+                "--split=train",
+                f"--repo_id={repo}",
+                f"--root={root}",
+                f"--workers={g.workers}",
+                f"--seed_start={g.seed_start}",
+            ]
+            if root.exists():
+                cmd.append("--resume=true")
+            self._run(cmd, self.out / "logs" / f"generate_{kind}.log")
+
+    def stage_train_coarse(self) -> None:
+        self._require(self.coarse_data(), "generate")
+        out = self.out / "train_coarse"
+        cmd = [
+            _bin("erra-train-coarse"),
+            f"--dataset.repo_id={self.r.generate.coarse_repo_id}",
+            f"--dataset.root={self.coarse_data()}",
+            f"--output_dir={out}",
+            *_flags(self.r.train_coarse.args),
+        ]
+        if out.exists():  # an interrupted training run: lerobot-train refuses an existing dir, start over
+            import shutil
+
+            shutil.rmtree(out)
+        self._run(cmd, self.out / "logs" / "train_coarse.log")
+
+    def stage_train_fine(self) -> None:
+        t = self.r.train_fine
+        init = None
+        if t.bc_args:
+            self._require(self.rollouts_data(), "generate")
+            out = self.out / "train_fine" / "bc"
+            init = out / "checkpoints" / "last" / "pretrained_model"
+        if t.bc_args and not (out / "bc.done").exists():
+            if out.exists():  # an interrupted BC run: start it over
+                import shutil
+
+                shutil.rmtree(out)
+            cmd = [
+                _bin("lerobot-train"),
+                "--policy.discover_packages_path=erra_hub.policies",
+                "--policy.type=erra_fine",
+                f"--dataset.repo_id={self.r.generate.rollouts_repo_id}",
+                f"--dataset.root={self.rollouts_data()}",
+                f"--output_dir={out}",
+                *_flags(t.bc_args),
+            ]
+            self._run(cmd, self.out / "logs" / "train_fine_bc.log")
+            (out / "bc.done").write_text("ok")
+        if t.ppo_args:
+            out = self.out / "train_fine" / "ppo"
+            cmd = [_bin("erra-train-fine"), f"--output-dir={out}", *_flags(t.ppo_args)]
+            if init is not None and "init" not in t.ppo_args:
+                cmd.append(f"--init={init}")
+            if (out / "checkpoints" / "last").exists():
+                cmd.append("--resume=true")
+            self._run(cmd, self.out / "logs" / "train_fine_ppo.log")
+
+    def stage_push(self) -> None:
+        p = self.r.push
+        self._require(self.coarse_model(), "train_coarse")
+        self._require(self.fine_model(), "train_fine")
+        hub = ["--to-hub"] if p.to_hub else []
+        report = self.eval_dir() / "report.json"
+        rep = [f"--report={report}"] if report.exists() else []
+        self._run(
+            [
+                _bin("erra-push"),
+                f"--policy-dir={self.coarse_model()}",
+                f"--repo-id={p.coarse_repo_id}",
+                f"--dataset-id={self.r.generate.coarse_repo_id}",
+                f"--command=erra-run recipes/{self.r.name}.yaml",
+                *rep,
+                *hub,
+            ],
+            self.out / "logs" / "push.log",
+        )
+        self._run(
+            [
+                _bin("erra-push"),
+                f"--policy-dir={self.fine_model()}",
+                f"--repo-id={p.fine_repo_id}",
+                f"--dataset-id={self.r.generate.rollouts_repo_id}",
+                f"--command=erra-run recipes/{self.r.name}.yaml",
+                *rep,
+                *hub,
+            ],
+            self.out / "logs" / "push.log",
+        )
+        if p.datasets:
+            for root, repo in (
+                (self.coarse_data(), self.r.generate.coarse_repo_id),
+                (self.rollouts_data(), self.r.generate.rollouts_repo_id),
+            ):
+                self._run(
+                    [_bin("erra-push"), f"--dataset-dir={root}", f"--repo-id={repo}", *hub],
+                    self.out / "logs" / "push.log",
+                )
+
+    def stage_evaluate(self) -> None:
+        e = self.r.evaluate
+        # Evaluate the published models by repo id, exactly as a user loads them.
+        coarse, fine = self.r.push.coarse_repo_id, self.r.push.fine_repo_id
+        base = [
+            _bin("erra-eval"),
+            f"--coarse={coarse}",
+            f"--fine={fine}",
+            f"--tasks={e.tasks}",
+            f"--trials-per-task={e.trials_per_task}",
+            f"--workers={e.workers}",
+            f"--seed-start={e.seed_start}",
+        ]
+        self._run(
+            [
+                *base,
+                f"--agent={e.agent}",
+                f"--split={e.split}",
+                f"--perturbation={e.perturbation}",
+                f"--out={self.eval_dir()}",
+            ],
+            self.out / "logs" / "evaluate.log",
+            env={"HF_HUB_OFFLINE": "1"},
+        )
+        for extra in e.extra:
+            extra = dict(extra)
+            name = extra.pop("name")
+            self._run(
+                [*base, *_flags(extra), f"--out={self.eval_dir() / name}"],
+                self.out / "logs" / f"evaluate_{name}.log",
+                env={"HF_HUB_OFFLINE": "1"},
+            )
+        # Re-render the cards now that the report exists.
+        self.stage_push()
+
+    def stage_report(self) -> dict:
+        report_path = self.eval_dir() / "report.json"
+        self._require(report_path, "evaluate")
+        report = json.loads(report_path.read_text())
+        tot = report["families"]["total"]
+        summary = {
+            "recipe": self.r.name,
+            "stage_seconds": self._stage_seconds(),
+            "plan_success": tot["plan_success"],
+            "task_success": tot["task_success"],
+            "targets": self.r.targets,
+            "targets_met": all(tot.get(k, 0.0) >= v for k, v in self.r.targets.items()),
+        }
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        print((self.eval_dir() / "report.md").read_text())
+        return summary
+
+    def _stage_seconds(self) -> dict:
+        out = {}
+        for s in STAGES:
+            m = self._marker(s)
+            if m.exists():
+                out[s] = json.loads(m.read_text()).get("seconds")
+        return out
+
+    def _require(self, path: Path, stage: str) -> None:
+        if not path.exists():
+            raise ValueError(
+                f"missing output of stage {stage!r}: {path} (run it first, or start with --from {stage})"
+            )
+
+    # -- driver ------------------------------------------------------------------------------------
+    def run(self, start: str = STAGES[0], stop: str = STAGES[-1]) -> None:
+        for s in (start, stop):
+            if s not in STAGES:
+                raise ValueError(f"unknown stage {s!r}; stages: {STAGES}")
+        chosen = STAGES[STAGES.index(start) : STAGES.index(stop) + 1]
+        if not chosen:
+            raise ValueError(f"--from {start} comes after --to {stop}")
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "recipe.json").write_text(json.dumps(asdict(self.r), indent=2))
+        from rich.console import Console
+
+        console = Console()
+        for i, s in enumerate(chosen, 1):
+            if s != "report" and self.is_done(s):
+                console.print(f"[{i}/{len(chosen)}] {s}: done earlier, skipped")
+                continue
+            console.print(f"[bold][{i}/{len(chosen)}] {s}[/bold]")
+            t0 = time.perf_counter()
+            result = getattr(self, f"stage_{s}")()
+            dt = time.perf_counter() - t0
+            self._mark(s, dt)
+            console.print(f"    {s} finished in {dt:.1f} s")
+        if "report" in chosen:
+            console.print_json(json.dumps(result))
