@@ -1,0 +1,34 @@
+name: infer_all
+description: The Infer-all baseline (whole plan from the first observation, no replanning), paper settings.
+generate:
+  episodes_per_task: 300
+  tasks: all
+  workers: 2
+  seed_start: 0
+train_coarse:
+  args:
+    policy.backbone: google/t5-base-lm-adapt
+    policy.image_encoder: openai/clip-vit-base-patch32
+    policy.train_backbone: false
+    policy.optimizer_lr: 5.0e-5
+    policy.num_epochs: 10
+    policy.plan_mode: infer_all
+    batch_size: 8
+train_fine:
+  bc_args:
+    batch_size: 64
+    steps: 20000
+  ppo_args:
+    envs: 32
+    total-steps: 1000000
+    lr: 0.0001
+push:
+  coarse_repo_id: lab/erra-coarse-infer-all
+  fine_repo_id: lab/erra-fine
+evaluate:
+  agent: infer_all
+  trials_per_task: 500
+  workers: 2
+  extra:
+    - {name: slip, perturbation: slip, slip-p: 0.2}
+targets: {}

@@ -1,0 +1,38 @@
+name: paper
+description: The paper's settings (Tab. 2). Needs the Hub for the T5 and CLIP weights; GPU advised.
+generate:
+  episodes_per_task: 300
+  tasks: all
+  workers: 2
+  seed_start: 0
+train_coarse:
+  args:
+    policy.backbone: google/t5-base-lm-adapt
+    policy.image_encoder: openai/clip-vit-base-patch32
+    policy.train_backbone: false
+    policy.optimizer_lr: 5.0e-5
+    policy.num_epochs: 10
+    batch_size: 8
+train_fine:
+  bc_args:
+    batch_size: 64
+    steps: 20000
+  ppo_args:
+    envs: 32
+    total-steps: 1000000
+    lr: 0.0001
+push:
+  coarse_repo_id: lab/erra-coarse
+  fine_repo_id: lab/erra-fine
+evaluate:
+  agent: erra
+  trials_per_task: 500
+  workers: 2
+  extra:
+    - {name: slip, perturbation: slip, slip-p: 0.2}
+    - {name: unseen_verb, split: unseen_verb}
+    - {name: unseen_noun, split: unseen_noun}
+    - {name: unseen_verb_noun, split: unseen_verb_noun}
+targets:
+  plan_success: 0.95
+  task_success: 0.9

@@ -1,0 +1,44 @@
+name: quickstart
+description: CPU quickstart with the offline tiny backbone (about 15 minutes on 2 cores).
+generate:
+  episodes_per_task: 8
+  tasks: all
+  workers: 2
+  seed_start: 0
+train_coarse:
+  args:
+    policy.backbone: tiny
+    policy.image_encoder: tiny
+    policy.train_backbone: true
+    policy.train_image_encoder: true
+    policy.optimizer_lr: 0.001
+    policy.device: cpu
+    batch_size: 32
+    steps: 1500
+    save_freq: 1500
+    log_freq: 100
+    num_workers: 0
+train_fine:
+  bc_args:
+    policy.device: cpu
+    policy.push_to_hub: false
+    batch_size: 64
+    steps: 2000
+    save_freq: 2000
+    log_freq: 100
+    num_workers: 0
+  ppo_args: {}
+push:
+  coarse_repo_id: lab/erra-coarse
+  fine_repo_id: lab/erra-fine
+  datasets: true
+evaluate:
+  agent: erra
+  trials_per_task: 20
+  tasks: all
+  split: seen
+  workers: 2
+  seed_start: 0
+targets:
+  plan_success: 0.85
+  task_success: 0.5
