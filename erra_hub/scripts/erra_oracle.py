@@ -82,6 +82,7 @@ def summarise(rows: list[dict]) -> dict:
             "mean_steps": steps / len(rs),
             "mean_step_s": sum(r["wall_s"] for r in rs) / max(steps, 1),
             "failures": [f"seed {r['seed']}: {r['failure']}" for r in rs if r["failure"]][:5],
+            "failed_seeds": sorted(r["seed"] for r in rs if not r["success"]),
         }
     return {"tasks": tasks}
 
