@@ -39,6 +39,8 @@ class EvalConfig:
     seed_start: int = 0
     out: str = "outputs/eval"
     device: str = "cpu"
+    rerun: bool = False  # serve each worker's episodes live to a Rerun viewer (gRPC port 9876 + worker)
+    rerun_save: str | None = None  # a directory: one .rrd per task-success trial
 
     def validate(self) -> None:
         if self.agent not in AGENTS:
@@ -59,7 +61,7 @@ class EvalConfig:
     def identity(self) -> dict:
         """What must match for a run in the same --out directory to be resumed."""
         d = asdict(self)
-        for k in ("workers", "out", "device", "trials_per_task"):
+        for k in ("workers", "out", "device", "trials_per_task", "rerun", "rerun_save"):
             d.pop(k)
         if self.instructions:
             d["instructions_sha1"] = hashlib.sha1(Path(self.instructions).read_bytes()).hexdigest()
@@ -158,7 +160,12 @@ def run_trial(task_id: str, seed: int) -> dict:
             cfg.split, ep.instruction, task_id, ep.task.slot_name(world), seed, _STATE["user_file"]
         )
         pert = make_perturbation(cfg.perturbation, seed, task_id, cfg.slip_p)
-        results.append(agent_cls(planner, executor, stop_at_first_mistake=stop).run(ep, instruction, pert))
+        viz = _open_viz(cfg, task_id, seed, ep, pert) if not stop else None
+        result = agent_cls(planner, executor, stop_at_first_mistake=stop).run(ep, instruction, pert, viz)
+        if viz is not None:
+            viz.finish(result.success, result.failure)
+            viz.logger.close()
+        results.append(result)
     plan_r, task_r = results
     return {
         "task_id": task_id,
@@ -177,6 +184,24 @@ def run_trial(task_id: str, seed: int) -> dict:
         "failure": task_r.failure,
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def _open_viz(cfg: EvalConfig, task_id: str, seed: int, episode, perturbation):
+    """A Rerun logger for one trial (``--rerun`` / ``--rerun-save``), or None."""
+    if not (cfg.rerun or cfg.rerun_save):
+        return None
+    from multiprocessing import current_process
+
+    from erra_hub.viz.hooks import EvalViz
+    from erra_hub.viz.logger import EpisodeLogger, VizSink
+
+    worker = (current_process()._identity or (0,))[0]
+    save = Path(cfg.rerun_save) / f"{task_id}_seed{seed}.rrd" if cfg.rerun_save else None
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+    sink = VizSink(save=save, serve=cfg.rerun, grpc_port=9876 + worker, web_port=9090 + worker)
+    logger = EpisodeLogger.open(f"{task_id}/seed{seed}", sink)
+    return EvalViz(logger, episode, perturbation)
 
 
 def _safe_trial(item: tuple[str, int]) -> dict:

@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed-start", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", type=Path, default=Path("outputs/eval"))
+    ap.add_argument("--rerun", action="store_true", help="serve each worker's episodes to a Rerun viewer")
+    ap.add_argument("--rerun-save", default=None, help="directory for one .rrd per trial")
     return ap
 
 
@@ -69,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
             seed_start=a.seed_start,
             out=str(a.out),
             device=a.device,
+            rerun=a.rerun,
+            rerun_save=a.rerun_save,
         )
         cfg.validate()
     except ValueError as e:

@@ -175,3 +175,16 @@ def test_erra_eval_cli_exit_code_2(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--tasks", "fly"])
     assert e.value.code == 2
+
+
+def test_rerun_save_writes_one_recording_per_trial(tmp_path):
+    cfg = EvalConfig(
+        tasks=("grasp_knife",),
+        trials_per_task=1,
+        workers=1,
+        out=str(tmp_path / "ev"),
+        rerun_save=str(tmp_path / "rrd"),
+    )
+    evaluate(cfg)
+    files = list((tmp_path / "rrd").glob("*.rrd"))
+    assert [f.name for f in files] == ["grasp_knife_seed1.rrd"] and files[0].stat().st_size > 10_000
