@@ -145,7 +145,9 @@ def merge_kind(
         sources = [p for p, led in zip(parts, ledgers, strict=True) if led["counts"][kind]["episodes"] > 0]
         if not sources:
             n = sum(len(led["episodes"]) for led in ledgers)
-            raise MergeError(f"no {kind} episode was kept out of {n} (pass --keep-failures to keep failed ones)")
+            raise MergeError(
+                f"no {kind} episode was kept out of {n} (pass --keep-failures to keep failed ones)"
+            )
         with _datasets_cache(layout.work / "hf-datasets-cache"):
             aggregate_datasets(
                 repo_ids=[f"{spec.repo_id(kind)}-{p.name}" for p in sources],
