@@ -205,20 +205,25 @@ def latency_worker(spec: str, threads: int, n: int) -> dict:
     ]
     # random-weight backbones emit arbitrary tokens: constrain them so every decision is one valid step
     constrained = spec in SIZES or spec == "tiny-random"
-    times, outputs = [], []
+    times, cpu_times, outputs = [], [], []
     for i in range(n + 5):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         out = policy.predict_next_step([instructions[i % 3]], depth, [i % 2], constrained=constrained)
         if i >= 5:  # warm-up
             times.append(time.perf_counter() - start)
+            cpu_times.append(time.process_time() - cpu_start)
             outputs.append(out[0])
-    ms = np.array(times) * 1000
+    ms, cpu_ms = np.array(times) * 1000, np.array(cpu_times) * 1000
     return {
         "spec": spec,
         "threads": threads,
         "decoding": "constrained" if constrained else "greedy",
         "p50_ms": float(np.percentile(ms, 50)),
         "p95_ms": float(np.percentile(ms, 95)),
+        # CPU time of this process per decision: the wall time on an otherwise idle core (one thread)
+        "cpu_p50_ms": float(np.percentile(cpu_ms, 50)),
+        "cpu_p95_ms": float(np.percentile(cpu_ms, 95)),
+        "load_avg_1min": os.getloadavg()[0],
         "mean_tokens": float(np.mean([len(policy.tokenizer(o)["input_ids"]) for o in outputs])),
         "params_m": n_params / 1e6,
         "rss_mb": _rss_mb(),
@@ -259,16 +264,23 @@ def markdown(report: dict) -> str:
             f"| {k} | {a:.3f} | {b:.3f} |" for k, (a, b) in report["no_touch_drop"].items()
         ]
         lines.append("")
-    lines += ["## Latency per decision (batch 1, CPU)", "", "| model | decoding | threads | params (M) |"]
-    lines[-1] += " p50 ms | p95 ms | tokens | RSS MB | model MB |"
-    lines.append("|---|---|---|---|---|---|---|---|---|")
+    lines += [
+        "## Latency per decision (batch 1, CPU)",
+        "",
+        "Wall time, and the process's CPU time (what one idle core would take; the machine may be shared).",
+        "",
+        "| model | decoding | threads | params (M) | p50 ms | p95 ms | CPU p50 ms | CPU p95 ms | tokens |"
+        " RSS MB | model MB | load avg |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in report.get("latency", []):
         if "error" in r:
-            lines.append(f"| {r['spec']} | error | | | | | | | |")
+            lines.append(f"| {r['spec']} | error | | | | | | | | | | |")
             continue
         lines.append(
             f"| {r['spec']} | {r['decoding']} | {r['threads']} | {r['params_m']:.1f} | {r['p50_ms']:.1f} | "
-            f"{r['p95_ms']:.1f} | {r['mean_tokens']:.1f} | {r['rss_mb']:.0f} | {r['model_rss_mb']:.0f} |"
+            f"{r['p95_ms']:.1f} | {r['cpu_p50_ms']:.1f} | {r['cpu_p95_ms']:.1f} | {r['mean_tokens']:.1f} | "
+            f"{r['rss_mb']:.0f} | {r['model_rss_mb']:.0f} | {r['load_avg_1min']:.1f} |"
         )
     return "\n".join(lines) + "\n"
 

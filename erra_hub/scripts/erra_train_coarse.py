@@ -14,11 +14,12 @@ Paper recipe (needs the Hub)::
 
     erra-train-coarse --dataset.repo_id=lab/erra-coarse-pairs --dataset.root=DIR --output_dir=OUT --batch_size=8
 
-Offline CPU recipe (``tiny`` backbone)::
+Offline CPU recipe (``tiny`` backbones; they also train T5 and CLIP, at lr 1e-3, see ErraCoarseConfig)::
 
     erra-train-coarse --dataset.repo_id=lab/erra-coarse-pairs --dataset.root=DIR --output_dir=OUT \\
-        --policy.backbone=tiny --policy.image_encoder=tiny --policy.train_backbone=true \\
-        --policy.train_image_encoder=true --policy.optimizer_lr=1e-3 --policy.device=cpu --batch_size=32
+        --policy.backbone=tiny --policy.image_encoder=tiny --policy.device=cpu --batch_size=32 --num_workers=0
+
+Variants: ``--policy.use_tactile=false`` (ERRA w/o touch), ``--policy.plan_mode=infer_all`` (Infer-all).
 """
 
 import logging

@@ -1,12 +1,8 @@
-"""Fixtures for the policy tests: tiny offline configs and a tiny synthetic coarse-pairs dataset."""
+"""Fixtures for the policy tests (offline: ``tests/conftest.py`` sets ``HF_HUB_OFFLINE``)."""
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the policy tests never touch the network
-
-import pytest  # noqa: E402
+import pytest
 
 
 @pytest.fixture(scope="session")

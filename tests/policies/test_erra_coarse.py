@@ -272,6 +272,35 @@ def test_save_load_round_trip_is_exact(trained, tmp_path):
         assert torch.equal(loaded.forward(batch)[0], policy.forward(batch)[0])
 
 
+def test_from_pretrained_with_a_hub_repo_id(trained, tmp_path, monkeypatch):
+    """A repo id goes through the Hub client (faked here by a local "repo"): config, weights and assets."""
+    import huggingface_hub
+    import lerobot.configs.policies
+    import lerobot.policies.pretrained
+
+    policy, _ = trained
+    repo = tmp_path / "repo"
+    policy.save_pretrained(repo)
+    asked = []
+
+    def fake_download(repo_id, filename, **kwargs):
+        asked.append((repo_id, filename))
+        return str(repo / filename)
+
+    def fake_snapshot(repo_id, allow_patterns=None, **kwargs):
+        asked.append((repo_id, tuple(allow_patterns)))
+        return str(repo)
+
+    monkeypatch.setattr(lerobot.configs.policies, "hf_hub_download", fake_download)
+    monkeypatch.setattr(lerobot.policies.pretrained, "hf_hub_download", fake_download)
+    monkeypatch.setattr(huggingface_hub, "snapshot_download", fake_snapshot)
+    loaded = ErraCoarsePolicy.from_pretrained("lab/erra-coarse-tiny")
+    assert {a[0] for a in asked} == {"lab/erra-coarse-tiny"}
+    assert {a[1] for a in asked} >= {"config.json", "model.safetensors"}
+    for key, value in policy.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[key], value, atol=0, rtol=0)
+
+
 def test_loading_runs_no_pickle(trained, tmp_path, monkeypatch):
     policy, _ = trained
     policy.save_pretrained(tmp_path)

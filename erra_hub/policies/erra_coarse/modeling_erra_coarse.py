@@ -321,7 +321,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
         return out.loss, info
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def generate_text_batch(self, batch: dict[str, Any], constrained: bool | None = None) -> list[str]:
         """The decoded step (``next_step``) or plan (``infer_all``) for each sample of a LeRobot batch."""
         instructions, depth_m, tactile = self._inputs_from_batch(batch)
@@ -337,7 +337,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             raise ValueError(f"generate_text takes a batch of one; got {len(texts)}. Use generate_text_batch")
         return texts[0]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
         """Step indices into ``all_steps()`` (-1 = not a valid step), shape (B, n): n=1 for ``next_step``,
         the plan (padded with -1) for ``infer_all``."""
@@ -349,7 +349,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
                 out[i, j] = _STEP_INDEX.get(s, -1)
         return out
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
         """(B, 1) float index of the next step in ``all_steps()`` (-1 if the output is not a valid step).
 
@@ -359,7 +359,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
 
     # ----------------------------------------------------------------------------- raw-input API
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_next_step(
         self,
         instructions: list[str],
@@ -383,7 +383,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             return [(split_plan(t) or [""])[0] for t in texts]
         return texts
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_plan(
         self,
         instructions: list[str],
@@ -398,7 +398,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             )
         return [split_plan(t) for t in self.predict_text(instructions, depth, tactile, constrained)]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_text(
         self,
         instructions: list[str],
@@ -526,7 +526,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
         texts = self.tokenizer.batch_decode(ids, skip_special_tokens=True)
         return [canonical_text(t, self.config.plan_mode) for t in texts]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def greedy_decode(self, encoder_outputs: Any, attention_mask: Tensor, constrained: bool) -> Tensor:
         """Greedy decoding with peft's soft prompts; the same tokens as ``self.t5.generate`` (tested).
 
