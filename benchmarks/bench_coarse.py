@@ -194,7 +194,6 @@ def latency_worker(spec: str, threads: int, n: int) -> dict:
     else:
         policy = ErraCoarsePolicy.from_pretrained(spec)
     policy.eval()
-    rss_model = _rss_mb()
     n_params = sum(p.numel() for p in policy.parameters())
     rng = np.random.default_rng(0)
     depth = rng.uniform(0.6, 1.3, (1, 240, 320)).astype(np.float32)
@@ -227,7 +226,8 @@ def latency_worker(spec: str, threads: int, n: int) -> dict:
         "mean_tokens": float(np.mean([len(policy.tokenizer(o)["input_ids"]) for o in outputs])),
         "params_m": n_params / 1e6,
         "rss_mb": _rss_mb(),
-        "model_rss_mb": rss_model - rss0,
+        # after the timed decisions: safetensors weights are memory-mapped and count once they are touched
+        "model_rss_mb": _rss_mb() - rss0,
     }
 
 
