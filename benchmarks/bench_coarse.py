@@ -173,7 +173,10 @@ def latency_worker(spec: str, threads: int, n: int) -> dict:
     elif spec in SIZES:
         from transformers import CLIPVisionConfig, CLIPVisionModel, T5Config, T5ForConditionalGeneration
 
-        tmp = Path(tempfile.mkdtemp())
+        tmp = Path(tempfile.mkdtemp())  # removed at exit (a T5-base-sized backbone is over 1 GB)
+        import atexit
+
+        atexit.register(shutil.rmtree, tmp, ignore_errors=True)
         tok = build_tiny_tokenizer()  # ids < 200 of a T5-sized vocabulary: same compute, no download
         T5ForConditionalGeneration(
             T5Config(
@@ -316,7 +319,11 @@ def main() -> None:
         if args.synthetic:
             from erra_hub.policies.erra_coarse.synthetic import write_dataset
 
-            root = Path(tempfile.mkdtemp()) / "erra-coarse-synthetic"
+            tmp = Path(tempfile.mkdtemp())
+            root = tmp / "erra-coarse-synthetic"
+            import atexit
+
+            atexit.register(shutil.rmtree, tmp, ignore_errors=True)
             repo_id = "local/erra-coarse-synthetic"
             write_dataset(root, n_episodes=args.synthetic, seed=0, repo_id=repo_id)
             report["data"] = f"synthetic, {args.synthetic} episodes"
