@@ -3,8 +3,9 @@
 (instruction Lambda, depth image I, tactile bit T) -> the next action-language step C.
 
 * The instruction's word embeddings Lambda_e (T5's input embedding table), a learned tactile embedding
-  T_e (``nn.Embedding(2, d_model)``) and the CLIP image embedding I_e (pooled output of a CLIP vision
-  tower, projected to ``d_model``) form the T5 encoder input ``(Lambda_e, T_e, I_e, </s>)``.
+  T_e (``nn.Embedding(2, d_model)``) and the CLIP image embedding I_e (the pooled output of a CLIP vision
+  tower projected to ``d_model``, as in the paper; or, with ``image_tokens=patches``, the class and patch
+  tokens, each projected) form the T5 encoder input ``(Lambda_e, T_e, I_e, </s>)``.
 * Soft prompts: ``peft`` prefix tuning with ``prefix_projection=True`` (the 2-layer MLP
   reparameterisation). For encoder-decoder models peft 0.22 injects the prefix as key/value states of
   the decoder's self-attention (the cross-attention cache is reset so cross-attention still reads the
