@@ -47,8 +47,9 @@ class ErraTaskEnv(gym.Env):
     object cut in halves, no trash left on the table, ...).
 
     ## Episode Termination
-    Terminated when the physics breaks (``info["failure_reason"]``); truncated after
-    ``max_primitives`` primitives. The agent itself stops when its planner says "Done".
+    Terminated when the physics breaks (``info["failure_reason"]``), or, with
+    ``terminate_on_success=True`` (what ``lerobot-eval`` needs), when the task predicate holds;
+    truncated after ``max_primitives`` primitives. ERRA's own agent stops when its planner says "Done".
 
     Args:
         task: a task id, or None to draw one of ``tasks`` per reset.
@@ -66,6 +67,7 @@ class ErraTaskEnv(gym.Env):
         max_primitives: int = 80,
         template_index: int | None = None,
         render_mode: str | None = None,
+        terminate_on_success: bool = False,
     ):
         self.task_ids = resolve_task_ids([task] if task else tasks)
         if max_primitives < 1:
@@ -73,6 +75,7 @@ class ErraTaskEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.max_primitives = max_primitives
+        self.terminate_on_success = terminate_on_success
         self.template_index = template_index
         self.render_mode = render_mode
         self.observation_space = spaces.Dict(
@@ -142,7 +145,7 @@ class ErraTaskEnv(gym.Env):
         reward = 0.0
         if info["is_success"] and not self._succeeded:
             reward, self._succeeded = 1.0, True
-        terminated = self.episode.failure is not None
+        terminated = self.episode.failure is not None or (self.terminate_on_success and info["is_success"])
         truncated = not terminated and self.episode.primitives >= self.max_primitives
         return obs, reward, terminated, truncated, info
 

@@ -4,7 +4,8 @@
 which registers the ``erra_coarse`` and ``erra_fine`` policy types.
 """
 
+from erra_hub.policies.erra.configuration_erra import ErraConfig
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 
-__all__ = ["ErraCoarseConfig", "ErraFineConfig"]
+__all__ = ["ErraConfig", "ErraCoarseConfig", "ErraFineConfig"]
