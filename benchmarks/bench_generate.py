@@ -87,17 +87,31 @@ def bench_generate(tasks: str, episodes: int, workers: int, root: Path, per_part
     }
 
 
-def bench_read(root: Path, repo_id: str, batch_size: int = 64, num_workers: int = 0) -> dict:
+def bench_read(
+    root: Path, repo_id: str, batch_size: int = 64, num_workers: int = 0, threads: int = 0
+) -> dict:
+    """``threads`` > 0 sets ``torch.set_num_threads`` for the reading process (0: torch's default). On a
+    loaded machine torch's intra-op threads oversubscribe the cores; DataLoader workers use 1 thread."""
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    old_threads = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(threads)
     ds = LeRobotDataset(repo_id, root=root, depth_output_unit="m")
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=True, num_workers=num_workers)
     n, t0 = 0, time.perf_counter()
     for batch in loader:
         n += len(batch["index"])
     wall = time.perf_counter() - t0
-    return {"samples": n, "wall_s": wall, "samples_per_s": n / wall, "num_workers": num_workers}
+    torch.set_num_threads(old_threads)
+    return {
+        "samples": n,
+        "wall_s": wall,
+        "samples_per_s": n / wall,
+        "num_workers": num_workers,
+        "torch_threads": threads or old_threads,
+    }
 
 
 def main() -> None:
@@ -107,9 +121,20 @@ def main() -> None:
     ap.add_argument("--episodes-per-part", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--keep", type=Path, default=None, help="keep the W=2 datasets here")
+    ap.add_argument(
+        "--read-only", type=Path, default=None, help="only measure reading the datasets under DIR"
+    )
     args = ap.parse_args()
     from erra_hub.tasks import resolve_task_ids
 
+    if args.read_only is not None:
+        for name in ("erra-coarse-pairs", "erra-rollouts"):
+            for nw, th in ((0, 0), (0, 1), (2, 0)):
+                print(
+                    name,
+                    json.dumps(bench_read(args.read_only / name, f"lab/{name}", num_workers=nw, threads=th)),
+                )
+        return
     task_ids = resolve_task_ids(args.tasks)
     tmp = Path(tempfile.mkdtemp(prefix="bench_generate_"))
     report: dict = {"tasks": task_ids, "episodes_per_task": args.episodes_per_task, "cpus": os.cpu_count()}
@@ -121,7 +146,10 @@ def main() -> None:
                 args.tasks, args.episodes_per_task, w, tmp / f"w{w}", args.episodes_per_part
             )
         report["read"] = {
-            kind: [bench_read(tmp / "w2" / name, f"lab/{name}", num_workers=nw) for nw in (0, 2)]
+            kind: [
+                bench_read(tmp / "w2" / name, f"lab/{name}", num_workers=nw, threads=th)
+                for nw, th in ((0, 0), (0, 1), (2, 0))
+            ]
             for kind, name in (("coarse", "erra-coarse-pairs"), ("rollouts", "erra-rollouts"))
         }
         if args.keep is not None:
