@@ -48,27 +48,27 @@ class GenerateError(RuntimeError):
 
 @dataclass
 class GenerateConfig:
-    """Options of ``erra-generate`` (dashed on the command line: ``--episodes-per-task 300``)."""
+    """Options of ``erra-generate`` (``--episodes-per-task 300`` and ``--episodes_per_task 300`` both work)."""
 
     # What to generate
     dataset: str = "both"  # coarse | rollouts | both (one simulation feeds both)
     tasks: str = "all"  # all, a family (short/long/hybrid) or comma-separated task ids
-    episodes_per_task: int = 300
+    episodes_per_task: int = 300  # the paper's size: >= 12k coarse pairs over all 17 tasks
     split: str = "train"  # train (even seeds) | test (odd seeds)
     seed_start: int = 0  # episode i of a task has seed episode_seed(split, seed_start + i)
     keep_failures: bool = False  # keep failed oracle episodes too (marked by episode_success)
     # Where
     repo_id: str | None = None  # one dataset only; default <namespace>/erra-coarse-pairs or erra-rollouts
-    namespace: str = "lab"
+    namespace: str = "lab"  # the repo ids are <namespace>/erra-coarse-pairs and <namespace>/erra-rollouts
     root: Path | None = None  # one dataset: its root; both: the folder holding both roots
     # How
     workers: int = 2  # worker processes, each with its own PyBullet client
     num_shards: int = 1  # split the parts over this many independent runs (cluster array jobs)
-    shard_index: int = 0
+    shard_index: int = 0  # this run's shard, in [0, num_shards)
     episodes_per_part: int = 20  # the unit of work and of crash recovery
     resume: bool = False  # continue an interrupted run (or merge finished shards)
     overwrite: bool = False  # delete an existing output of erra-generate first
-    progress: bool = True
+    progress: bool = True  # a tqdm bar with episodes/s and the ETA
 
     def __post_init__(self):
         if self.dataset not in DATASET_CHOICES:
