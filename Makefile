@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: quickstart test install lint bench clean
+.PHONY: quickstart test install lint bench clean oracle
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,7 +27,10 @@ test: lint
 	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest tests
 
 quickstart: $(STAMP)
-	HF_HUB_OFFLINE=1 $(BIN)/erra-oracle --tasks all --episodes-per-task 5 --workers 2 --out outputs/quickstart/oracle_report.json
+	HF_HUB_OFFLINE=1 $(BIN)/erra-run recipes/quickstart.yaml
+
+oracle: $(STAMP)
+	HF_HUB_OFFLINE=1 $(BIN)/erra-oracle --tasks all --episodes-per-task 100 --workers 2 --out outputs/oracle_100.json
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py

@@ -32,7 +32,7 @@ class GenerateStage:
     tasks: str = "all"
     workers: int = 2
     seed_start: int = 0
-    coarse_repo_id: str = "lab/erra-coarse-pairs"
+    coarse_repo_id: str = "lab/erra-coarse-pairs"  # the ids the datasets are trained and pushed under
     rollouts_repo_id: str = "lab/erra-rollouts"
 
 
@@ -154,10 +154,10 @@ class RecipeRunner:
         return self.out / "data"
 
     def coarse_data(self) -> Path:
-        return self.data_root / self.r.generate.coarse_repo_id.split("/")[-1]
+        return self.data_root / "erra-coarse-pairs"
 
     def rollouts_data(self) -> Path:
-        return self.data_root / self.r.generate.rollouts_repo_id.split("/")[-1]
+        return self.data_root / "erra-rollouts"
 
     def coarse_model(self) -> Path:
         return self.out / "train_coarse" / "checkpoints" / "last" / "pretrained_model"
@@ -205,22 +205,20 @@ class RecipeRunner:
     # -- stages ------------------------------------------------------------------------------------
     def stage_generate(self) -> None:
         g = self.r.generate
-        for kind, repo in (("coarse", g.coarse_repo_id), ("rollouts", g.rollouts_repo_id)):
-            root = self.coarse_data() if kind == "coarse" else self.rollouts_data()
-            cmd = [
-                _bin("erra-generate"),
-                f"--dataset={kind}",
-                f"--episodes_per_task={g.episodes_per_task}",
-                f"--tasks={g.tasks}",
-                "--split=train",
-                f"--repo_id={repo}",
-                f"--root={root}",
-                f"--workers={g.workers}",
-                f"--seed_start={g.seed_start}",
-            ]
-            if root.exists():
-                cmd.append("--resume=true")
-            self._run(cmd, self.out / "logs" / f"generate_{kind}.log")
+        # One simulation writes both datasets: <data>/erra-coarse-pairs and <data>/erra-rollouts.
+        cmd = [
+            _bin("erra-generate"),
+            "--dataset=both",
+            f"--episodes_per_task={g.episodes_per_task}",
+            f"--tasks={g.tasks}",
+            "--split=train",
+            f"--root={self.data_root}",
+            f"--workers={g.workers}",
+            f"--seed_start={g.seed_start}",
+        ]
+        if self.data_root.exists():
+            cmd.append("--resume=true")
+        self._run(cmd, self.out / "logs" / "generate.log")
 
     def stage_train_coarse(self) -> None:
         self._require(self.coarse_data(), "generate")
