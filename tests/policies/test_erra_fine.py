@@ -87,6 +87,7 @@ def test_defaults():
         {"conv_channels": (32, 64)},
         {"vocab": ["a", "b", "c"]},
         {"depth_scale_m": 0.0},
+        {"num_fc_layers": 0},
     ],
 )
 def test_config_rejects_bad_values(kwargs):
@@ -170,8 +171,9 @@ def _assert_same_policy(a: ErraFinePolicy, b: ErraFinePolicy) -> None:
     np.testing.assert_array_equal(a.act(depth, texts, tactile), b.act(depth, texts, tactile))
 
 
-def test_save_load_round_trip(tmp_path):
-    policy = make_policy(seed=3)
+@pytest.mark.parametrize("extra", [{}, {"coord_conv": False, "num_fc_layers": 1}])
+def test_save_load_round_trip(tmp_path, extra):
+    policy = make_policy(seed=3, **extra)
     policy.save_pretrained(tmp_path / "p")
     assert {"config.json", "model.safetensors"} <= {p.name for p in (tmp_path / "p").iterdir()}
     loaded = ErraFinePolicy.from_pretrained(tmp_path / "p")
@@ -257,6 +259,17 @@ def test_bc_forward_learns_the_oracle():
     assert torch.isfinite(loss)
     assert loss.item() < 0.2 * loss0.item()
     assert info0["acc_all"] < 0.2 and info["acc_all"] > 0.8
+
+
+def test_bc_soft_targets_are_ordinal_gaussians():
+    policy = make_policy(bc_label_sigma_bins=1.0)
+    x = policy._soft_target(0, torch.tensor([0, 10]), ACTION_NVEC[0])
+    torch.testing.assert_close(x.sum(1), torch.ones(2))
+    assert x.argmax(1).tolist() == [0, 10] and x[1, 9] == x[1, 11] > x[1, 8]
+    yaw = policy._soft_target(3, torch.tensor([0]), ACTION_NVEC[3])
+    assert yaw[0, 7] == yaw[0, 1]  # circular: 157.5 deg is next to 0 deg
+    close = policy._soft_target(4, torch.tensor([1]), 2)
+    assert close.tolist() == [1]  # the gripper bit stays a hard label
 
 
 ROLLOUT_FEATURES = {

@@ -82,6 +82,7 @@ class ErraFineConfig(PreTrainedConfig):
     )
 
     # BC warm start through lerobot-train (paper: Adam, lr 1e-4)
+    bc_label_sigma_bins: float = 0.0  # > 0: Gaussian label smoothing of the x, y, yaw targets (bins)
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
@@ -184,12 +185,3 @@ class ErraFineConfig(PreTrainedConfig):
 
     def get_scheduler_preset(self) -> None:
         return None
-
-    def architecture(self) -> dict:
-        """The fields that define the network and its tokeniser (checked on resume and --init)."""
-        names = (
-            "input_depth_shape", "depth_size", "depth_scale_m", "use_tactile", "vocab", "max_language_tokens",
-            "word_embedding_dim", "language_dim", "conv_channels", "conv_kernels", "conv_strides",
-            "coord_conv", "depth_latent_dim", "g_hidden_dim", "hidden_dim", "num_fc_layers", "action_nvec",
-        )  # fmt: skip
-        return {n: getattr(self, n) for n in names}

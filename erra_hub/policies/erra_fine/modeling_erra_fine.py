@@ -160,7 +160,7 @@ class ErraFineNetwork(nn.Module):
 
         The per-image median depth is the table (it fills most of a tabletop view), so the input
         is invariant to the camera-height noise of the domain randomisation. Clamped to [-10, 10]
-        so missing returns (depth 0) or the arm close to the camera do not dominate.
+        so missing returns (depth 0) or the far background do not dominate.
         """
         d = downsample_depth(depth_m, self.config.depth_size)
         ref = d.flatten(1).median(dim=1).values.view(-1, 1, 1, 1)
@@ -228,14 +228,22 @@ class ErraFinePolicy(PreTrainedPolicy):
         return depth.to(device), self.tokenizer(texts).to(device), tactile.to(device)
 
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
-        """BC loss: mean over coordinates of the cross-entropy on the oracle's bins ``batch["action"]``."""
+        """BC loss: mean over coordinates of the cross-entropy on the oracle's bins ``batch["action"]``.
+
+        With ``bc_label_sigma_bins > 0`` the x and y targets are Gaussians over neighbouring bins
+        (yaw: over the circular bin distance): bins are ordinal, and smoothing lets nearby positions
+        share gradient instead of every bin being learnt from its own few examples.
+        """
         depth, ids, tactile = self._batch_inputs(batch)
         target = batch[ACTION]
         if target.ndim == 3:  # (B, 1, 5) when an action horizon of 1 is requested
             target = target[:, 0]
         target = self._check_action_bins(target)
         logits = self.model.split_logits(self.model(depth, ids, tactile).logits)
-        losses = [F.cross_entropy(lg, target[:, i]) for i, lg in enumerate(logits)]
+        losses = [
+            F.cross_entropy(lg, self._soft_target(i, target[:, i], lg.shape[1]))
+            for i, lg in enumerate(logits)
+        ]
         loss = torch.stack(losses).mean()
         with torch.no_grad():
             correct = torch.stack([lg.argmax(1) == target[:, i] for i, lg in enumerate(logits)], dim=1)
@@ -243,6 +251,18 @@ class ErraFinePolicy(PreTrainedPolicy):
         info |= {f"acc_{n}": float(c) for n, c in zip(ACTION_NAMES, correct.float().mean(0), strict=True)}
         info["acc_all"] = float(correct.all(1).float().mean())
         return loss, info
+
+    def _soft_target(self, coord: int, target: Tensor, n: int) -> Tensor:
+        """Hard class ids, or (B, n) Gaussian-smoothed probabilities for x, y (linear) and yaw (circular)."""
+        sigma = self.config.bc_label_sigma_bins
+        name = ACTION_NAMES[coord]
+        if sigma <= 0 or name not in ("x", "y", "yaw"):
+            return target
+        dist = (torch.arange(n, device=target.device)[None] - target[:, None]).abs().float()
+        if name == "yaw":  # 8 bins over 180 degrees: bin 7 is next to bin 0
+            dist = torch.minimum(dist, n - dist)
+        weights = torch.exp(-0.5 * (dist / sigma) ** 2)
+        return weights / weights.sum(1, keepdim=True)
 
     def _check_action_bins(self, action: Tensor) -> Tensor:
         nvec = torch.tensor(self.config.action_nvec, device=action.device)
