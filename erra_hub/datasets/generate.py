@@ -16,6 +16,7 @@ import os
 import queue as queue_mod
 import resource
 import shutil
+import threading
 import time
 from collections import Counter, defaultdict
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -262,8 +263,27 @@ _WORLD = None
 _QUEUE = None
 
 
-def _init_worker(queue) -> None:
+def watch_parent(parent_pid: int, poll_s: float = 1.0) -> threading.Thread:
+    """Exits this process as soon as ``parent_pid`` is no longer its parent.
+
+    A worker of a killed run (SIGKILL of the main process) would otherwise wait forever on its task
+    queue (it holds the queue's write end itself), holding its memory; its unfinished part is left as a
+    temporary directory for ``--resume``.
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    thread = threading.Thread(target=watch, name="erra-watch-parent", daemon=True)
+    thread.start()
+    return thread
+
+
+def _init_worker(queue, parent_pid: int) -> None:
     global _WORLD, _QUEUE
+    watch_parent(parent_pid)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from erra_hub.sim.world import World
 
@@ -339,7 +359,9 @@ def _run_parts(
             except queue_mod.Empty:
                 return
 
-    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,))
+    pool = ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_init_worker, initargs=(queue, os.getpid())
+    )
     try:
         pending = {pool.submit(_worker_part, spec.to_dict(), str(layout.root), p) for p in todo}
         while pending:

@@ -208,3 +208,32 @@ def test_interrupted_merge_is_finished_by_resume(tmp_path, monkeypatch):
     assert_complete(root / "erra-coarse-pairs", ["open_drawer"], [0])
     assert_complete(root / "erra-rollouts", ["open_drawer"], [0], repo="lab/erra-rollouts")
     assert not (root / WORK_DIR_NAME).exists()
+
+
+def test_workers_exit_when_the_main_process_is_killed():
+    """A worker whose parent died (SIGKILL of the run) exits instead of waiting on its queue forever."""
+    psutil = pytest.importorskip("psutil")
+    grandchild = (
+        "import sys, time; from erra_hub.datasets.generate import watch_parent; "
+        "watch_parent(int(sys.argv[1]), poll_s=0.05); time.sleep(120)"
+    )
+    parent = (
+        "import os, subprocess, sys, time; "
+        f"c = subprocess.Popen([sys.executable, '-c', {grandchild!r}, str(os.getpid())]); "
+        "print(c.pid, flush=True); time.sleep(120)"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", parent], stdout=subprocess.PIPE, text=True, env=python_env()
+    )
+    child = int(proc.stdout.readline())
+    time.sleep(1.0)  # the grandchild is importing and watching
+    assert psutil.pid_exists(child)
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        if not psutil.pid_exists(child) or psutil.Process(child).status() == psutil.STATUS_ZOMBIE:
+            return
+        time.sleep(0.05)
+    psutil.Process(child).kill()
+    pytest.fail("the orphaned worker did not exit")
