@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from erra_hub.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_TACTILE
+from erra_hub.constants import OBS_ACTION_LANGUAGE
 from erra_hub.envs.episode import Episode
-from erra_hub.envs.task_env import MAX_TEXT, TEXT_CHARSET, depth_space, depth_to_rgb
+from erra_hub.envs.task_env import ErraEnvBase, erra_observation_space
 from erra_hub.sim.world import World
 from erra_hub.tasks import TASK_IDS, resolve_task_ids
-from erra_hub.tasks.actions import ACTION_NVEC, action_to_pose, validate_action
+from erra_hub.tasks.actions import action_to_pose, validate_action
 from erra_hub.tasks.language import DONE
 from erra_hub.tasks.skills import SkillContext, oracle_action, run_skill, skill_succeeded, start_skill
 
@@ -19,7 +17,7 @@ AUX_SCALE_M = 0.25  # the auxiliary reward falls linearly to 0 at this distance 
 AUX_WEIGHT = 0.5
 
 
-class ErraSkillEnv(gym.Env):
+class ErraSkillEnv(ErraEnvBase):
     """One motor skill (one action-language step) from an intermediate state of an ERRA task.
 
     ``reset`` draws a task and a seed, builds the scene and lets the scripted skills run a random
@@ -48,26 +46,12 @@ class ErraSkillEnv(gym.Env):
     ``info["oracle_action"]`` holds the scripted skill's bins for the next primitive (for imitation).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
-
     def __init__(self, tasks: str | list[str] = "all", render_mode: str | None = None):
+        super().__init__(render_mode)
         self.task_ids = resolve_task_ids(tasks)
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.observation_space = spaces.Dict(
-            {
-                OBS_DEPTH: depth_space(),
-                OBS_TACTILE: spaces.Box(0.0, 1.0, (1,), np.float32),
-                OBS_ACTION_LANGUAGE: spaces.Text(max_length=MAX_TEXT, min_length=0, charset=TEXT_CHARSET),
-            }
-        )
-        self.action_space = spaces.MultiDiscrete(np.array(ACTION_NVEC))
-        self.world: World | None = None
-        self.episode: Episode | None = None
+        self.observation_space = erra_observation_space(OBS_ACTION_LANGUAGE)
         self.ctx: SkillContext | None = None
         self.k = 0
-        self._last_depth = None
 
     def _obs(self) -> dict:
         o = self.episode.observe()
@@ -145,13 +129,3 @@ class ErraSkillEnv(gym.Env):
             reward += 1.0
         obs = self._obs()
         return obs, reward, done, False, self._info(success)
-
-    def render(self):
-        if self._last_depth is None:
-            return np.zeros((240, 320, 3), np.uint8)
-        return depth_to_rgb(self._last_depth)
-
-    def close(self):
-        if self.world is not None:
-            self.world.close()
-            self.world = None

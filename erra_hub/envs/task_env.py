@@ -28,7 +28,43 @@ def depth_to_rgb(depth_m: np.ndarray) -> np.ndarray:
     return np.repeat(g[..., None], 3, axis=-1)
 
 
-class ErraTaskEnv(gym.Env):
+def erra_observation_space(text_key: str) -> spaces.Dict:
+    """depth (240, 320) metres, tactile (1,), and one text entry (the instruction or the step)."""
+    return spaces.Dict(
+        {
+            OBS_DEPTH: depth_space(),
+            OBS_TACTILE: spaces.Box(0.0, 1.0, (1,), np.float32),
+            text_key: spaces.Text(max_length=MAX_TEXT, min_length=0, charset=TEXT_CHARSET),
+        }
+    )
+
+
+class ErraEnvBase(gym.Env):
+    """What both ERRA envs share: the action space, rendering and closing the world."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    def __init__(self, render_mode: str | None):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.action_space = spaces.MultiDiscrete(np.array(ACTION_NVEC))
+        self.world: World | None = None
+        self.episode: Episode | None = None
+        self._last_depth: np.ndarray | None = None
+
+    def render(self):
+        if self._last_depth is None:
+            return np.zeros((240, 320, 3), np.uint8)
+        return depth_to_rgb(self._last_depth)
+
+    def close(self):
+        if self.world is not None:
+            self.world.close()
+            self.world = None
+
+
+class ErraTaskEnv(ErraEnvBase):
     """A whole ERRA task (DESIGN section 4) as one continuous episode; no scene rebuilds between steps.
 
     ## Observation Space
@@ -58,8 +94,6 @@ class ErraTaskEnv(gym.Env):
         template_index: instruction phrasing (None: drawn from the seed).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
-
     def __init__(
         self,
         task: str | None = None,
@@ -69,26 +103,14 @@ class ErraTaskEnv(gym.Env):
         render_mode: str | None = None,
         terminate_on_success: bool = False,
     ):
+        super().__init__(render_mode)
         self.task_ids = resolve_task_ids([task] if task else tasks)
         if max_primitives < 1:
             raise ValueError(f"max_primitives must be >= 1, got {max_primitives}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.max_primitives = max_primitives
         self.terminate_on_success = terminate_on_success
         self.template_index = template_index
-        self.render_mode = render_mode
-        self.observation_space = spaces.Dict(
-            {
-                OBS_DEPTH: depth_space(),
-                OBS_TACTILE: spaces.Box(0.0, 1.0, (1,), np.float32),
-                OBS_INSTRUCTION: spaces.Text(max_length=MAX_TEXT, min_length=0, charset=TEXT_CHARSET),
-            }
-        )
-        self.action_space = spaces.MultiDiscrete(np.array(ACTION_NVEC))
-        self.world: World | None = None
-        self.episode: Episode | None = None
-        self._last_depth: np.ndarray | None = None
+        self.observation_space = erra_observation_space(OBS_INSTRUCTION)
         self._succeeded = False
 
     # LeRobot's eval loop reads this through ``env.call("task_description")``.
@@ -148,13 +170,3 @@ class ErraTaskEnv(gym.Env):
         terminated = self.episode.failure is not None or (self.terminate_on_success and info["is_success"])
         truncated = not terminated and self.episode.primitives >= self.max_primitives
         return obs, reward, terminated, truncated, info
-
-    def render(self):
-        if self._last_depth is None:
-            return np.zeros((240, 320, 3), np.uint8)
-        return depth_to_rgb(self._last_depth)
-
-    def close(self):
-        if self.world is not None:
-            self.world.close()
-            self.world = None

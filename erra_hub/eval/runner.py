@@ -72,36 +72,16 @@ class EvalConfig:
 # ------------------------------------------------------------------------------------------------
 # Loading the two sides (checked before any episode runs)
 # ------------------------------------------------------------------------------------------------
-def _load_policy(spec: str, expected: str, device: str):
-    from lerobot.configs.policies import PreTrainedConfig
-
-    import erra_hub.policies  # noqa: F401  (registers the policy types)
-
-    try:
-        cfg = PreTrainedConfig.from_pretrained(spec)
-    except Exception as e:
-        raise ValueError(f"cannot load a policy config from {spec!r}: {e}") from None
-    if cfg.type != expected:
-        raise ValueError(f"{spec!r} is an {cfg.type!r} checkpoint, but an {expected!r} policy is needed here")
-    cfg.device = device
-    if expected == "erra_coarse":
-        from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
-
-        return ErraCoarsePolicy.from_pretrained(spec, config=cfg)
-    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
-
-    return ErraFinePolicy.from_pretrained(spec, config=cfg)
-
-
 def load_sides(cfg: EvalConfig):
     """(planner, fine executor, info) for the config; raises ValueError on mismatched checkpoints."""
     from erra_hub.eval.agents import OraclePlanner, OracleSkills, PolicyPlanner, PolicySkills
+    from erra_hub.policies.loading import load_policy
 
     info = {"variant": "full"}
     if cfg.coarse == "oracle":
         planner = OraclePlanner()
     else:
-        policy = _load_policy(cfg.coarse, "erra_coarse", cfg.device)
+        policy = load_policy(cfg.coarse, "erra_coarse", cfg.device)
         mode = policy.config.plan_mode
         if cfg.agent == "infer_all" and mode != "infer_all":
             raise ValueError(
@@ -115,7 +95,7 @@ def load_sides(cfg: EvalConfig):
     fine = (
         OracleSkills()
         if cfg.fine == "oracle"
-        else PolicySkills(_load_policy(cfg.fine, "erra_fine", cfg.device), cfg.fine)
+        else PolicySkills(load_policy(cfg.fine, "erra_fine", cfg.device), cfg.fine)
     )
     return planner, fine, info
 
@@ -204,22 +184,26 @@ def _open_viz(cfg: EvalConfig, task_id: str, seed: int, episode, perturbation):
     return EvalViz(logger, episode, perturbation)
 
 
+def _failed_row(item: tuple[str, int], reason: str) -> dict:
+    return {
+        "task_id": item[0],
+        "family": FAMILIES[item[0]],
+        "seed": item[1],
+        "plan_success": False,
+        "task_success": False,
+        "decisions": 0,
+        "primitives": 0,
+        "events": [],
+        "wall_s": 0.0,
+        "failure": reason,
+    }
+
+
 def _safe_trial(item: tuple[str, int]) -> dict:
     try:
         return run_trial(*item)
     except Exception as e:  # a crashing trial is a failed trial with its reason; the run goes on
-        return {
-            "task_id": item[0],
-            "family": FAMILIES[item[0]],
-            "seed": item[1],
-            "plan_success": False,
-            "task_success": False,
-            "decisions": 0,
-            "primitives": 0,
-            "events": [],
-            "wall_s": 0.0,
-            "failure": f"{type(e).__name__}: {e}",
-        }
+        return _failed_row(item, f"{type(e).__name__}: {e}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -323,19 +307,6 @@ def _run_pool(cfg: EvalConfig, todo: list[tuple[str, int]], record) -> None:
                         continue
                     attempts[it] = attempts.get(it, 0) + 1
                     if attempts[it] >= MAX_ATTEMPTS:
-                        record(
-                            {
-                                "task_id": it[0],
-                                "family": FAMILIES[it[0]],
-                                "seed": it[1],
-                                "plan_success": False,
-                                "task_success": False,
-                                "decisions": 0,
-                                "primitives": 0,
-                                "events": [],
-                                "wall_s": 0.0,
-                                "failure": "worker crashed twice",
-                            }
-                        )
+                        record(_failed_row(it, "worker crashed twice"))
                     else:
                         pending.append(it)

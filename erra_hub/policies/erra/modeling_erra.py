@@ -15,28 +15,11 @@ from torch import Tensor, nn
 
 from erra_hub.constants import DEPTH_KEY
 from erra_hub.policies.erra.configuration_erra import ErraConfig
+from erra_hub.policies.loading import load_policy
 from erra_hub.tasks.actions import TRAVEL_Z_INDEX, pose_to_action
 from erra_hub.tasks.language import DONE, SKILL_LENGTH, is_step, parse_step
 
 HOLD_XY_M = (0.44, 0.0)
-
-
-def _load(spec: str, expected: str, device: str):
-    from lerobot.configs.policies import PreTrainedConfig
-
-    import erra_hub.policies  # noqa: F401
-
-    cfg = PreTrainedConfig.from_pretrained(spec)
-    if cfg.type != expected:
-        raise ValueError(f"{spec!r} is an {cfg.type!r} checkpoint; the erra bundle needs {expected!r} there")
-    cfg.device = device
-    if expected == "erra_coarse":
-        from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
-
-        return ErraCoarsePolicy.from_pretrained(spec, config=cfg)
-    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
-
-    return ErraFinePolicy.from_pretrained(spec, config=cfg)
 
 
 class ErraPolicy(PreTrainedPolicy):
@@ -47,8 +30,8 @@ class ErraPolicy(PreTrainedPolicy):
         super().__init__(config)
         self.config = config
         # Sub-policies are loaded from their own checkpoints; they are not part of this state_dict.
-        self._coarse = _load(config.coarse, "erra_coarse", config.device)
-        self._fine = _load(config.fine, "erra_fine", config.device)
+        self._coarse = load_policy(config.coarse, "erra_coarse", config.device)
+        self._fine = load_policy(config.fine, "erra_fine", config.device)
         self._anchor = nn.Parameter(torch.zeros(1), requires_grad=False)  # a device marker
         self.reset()
 

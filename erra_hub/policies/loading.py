@@ -1,0 +1,27 @@
+"""One loader for ERRA checkpoints (local folder or hub id), checking the policy type first."""
+
+from __future__ import annotations
+
+
+def load_policy(spec: str, expected: str, device: str = "cpu"):
+    """Loads an ``erra_coarse`` / ``erra_fine`` checkpoint; ``ValueError`` if it is missing or of another type."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import erra_hub.policies  # noqa: F401  (registers the policy types)
+
+    try:
+        cfg = PreTrainedConfig.from_pretrained(spec)
+    except Exception as e:
+        raise ValueError(f"cannot load a policy config from {spec!r}: {e}") from None
+    if cfg.type != expected:
+        raise ValueError(f"{spec!r} is an {cfg.type!r} checkpoint, but an {expected!r} policy is needed here")
+    cfg.device = device
+    if expected == "erra_coarse":
+        from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
+
+        return ErraCoarsePolicy.from_pretrained(spec, config=cfg)
+    if expected == "erra_fine":
+        from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+
+        return ErraFinePolicy.from_pretrained(spec, config=cfg)
+    raise ValueError(f"unknown ERRA policy type {expected!r}")
