@@ -7,8 +7,7 @@ import numpy as np
 from erra_hub.constants import OBS_ACTION_LANGUAGE
 from erra_hub.envs.episode import Episode
 from erra_hub.envs.task_env import ErraEnvBase, erra_observation_space
-from erra_hub.sim.world import World
-from erra_hub.tasks import TASK_IDS, resolve_task_ids
+from erra_hub.tasks import resolve_task_ids
 from erra_hub.tasks.actions import action_to_pose, validate_action
 from erra_hub.tasks.language import DONE
 from erra_hub.tasks.skills import SkillContext, oracle_action, run_skill, skill_succeeded, start_skill
@@ -78,14 +77,7 @@ class ErraSkillEnv(ErraEnvBase):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        task_id = options.get("task_id")
-        if task_id is None:
-            task_id = self.task_ids[int(self.np_random.integers(len(self.task_ids)))]
-        elif task_id not in TASK_IDS:
-            raise ValueError(f"unknown task id {task_id!r}; valid ids: {', '.join(TASK_IDS)}")
-        ep_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
-        if self.world is None:
-            self.world = World()
+        task_id, ep_seed = self._draw_task_and_seed(seed, options)
         self.episode = ep = Episode(self.world, task_id, ep_seed)
         plan = ep.oracle_plan()
         n_steps = len(plan) - 1  # skills before "Done"

@@ -53,6 +53,18 @@ class ErraEnvBase(gym.Env):
         self.episode: Episode | None = None
         self._last_depth: np.ndarray | None = None
 
+    def _draw_task_and_seed(self, seed: int | None, options: dict) -> tuple[str, int]:
+        """The episode's task (``options["task_id"]`` or drawn) and seed; creates the world once."""
+        task_id = options.get("task_id")
+        if task_id is None:
+            task_id = self.task_ids[int(self.np_random.integers(len(self.task_ids)))]
+        elif task_id not in TASK_IDS:
+            raise ValueError(f"unknown task id {task_id!r}; valid ids: {', '.join(TASK_IDS)}")
+        ep_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
+        if self.world is None:
+            self.world = World()
+        return task_id, ep_seed
+
     def render(self):
         if self._last_depth is None:
             return np.zeros((240, 320, 3), np.uint8)
@@ -141,14 +153,7 @@ class ErraTaskEnv(ErraEnvBase):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        task_id = options.get("task_id")
-        if task_id is None:
-            task_id = self.task_ids[int(self.np_random.integers(len(self.task_ids)))]
-        elif task_id not in TASK_IDS:
-            raise ValueError(f"unknown task id {task_id!r}; valid ids: {', '.join(TASK_IDS)}")
-        ep_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
-        if self.world is None:
-            self.world = World()
+        task_id, ep_seed = self._draw_task_and_seed(seed, options)
         self.episode = Episode(
             self.world, task_id, ep_seed, options.get("template_index", self.template_index)
         )
