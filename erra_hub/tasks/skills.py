@@ -138,15 +138,26 @@ def _level_at_most(z_m: float) -> int:
 
 
 def _grasp_yaw(world: World, key: str) -> float:
+    """Finger direction for a grasp: across the object's long axis, read from its current pose.
+
+    Upright cylinders and spheres look the same from every side: fingers along y (yaw 0) unless the
+    hand would hit a fixture, then along x. A toppled cylinder is gripped across its axis.
+    """
+    import pybullet as p
+
     from erra_hub.sim.scenes import SYMMETRIC
 
     obj = world.objects[key]
-    if obj.name not in SYMMETRIC:
+    orn = world.pose(key)[1]
+    up = np.array(p.rotateVector(orn, [0.0, 0.0, 1.0]))
+    if obj.name in ("ball", "orange", "apple") or (obj.name in SYMMETRIC and up[2] > 0.8):
+        xy = world.position(key)[:2]
+        along_y, along_x = _hand_clearance(world, xy, 0.0), _hand_clearance(world, xy, np.pi / 2)
+        return 0.0 if along_y >= min(along_x, 0.06) else np.pi / 2
+    axis = up if obj.name in SYMMETRIC else np.array(p.rotateVector(orn, [1.0, 0.0, 0.0]))
+    if np.linalg.norm(axis[:2]) < 0.3:  # long axis pointing up: any direction across it works
         return world.yaw(key)
-    # Rotationally symmetric: fingers along y (yaw 0) unless the hand would hit a fixture; then along x.
-    xy = world.position(key)[:2]
-    along_y, along_x = _hand_clearance(world, xy, 0.0), _hand_clearance(world, xy, np.pi / 2)
-    return 0.0 if along_y >= min(along_x, 0.06) else np.pi / 2
+    return float(np.arctan2(axis[1], axis[0]))
 
 
 def _hand_clearance(world: World, xy: np.ndarray, yaw_rad: float) -> float:
