@@ -94,6 +94,11 @@ class FinePPOConfig:
     ent_coef: float = 0.01
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
+    target_kl: float | None = None  # SB3: stop an update's epochs early past this KL
+    # Env steps at the start during which only the value head learns (the policy and trunk are frozen).
+    # With --init the critic starts at zero and a BC actor would otherwise be pulled apart by the
+    # first, large value gradients through the shared trunk.
+    value_warmup_steps: int = 0
     # Policy
     init: str | None = None  # an erra_fine checkpoint (path or repo id), e.g. the BC warm start
     use_tactile: bool = True  # False: the "w/o touch" ablation (from scratch only)
@@ -122,6 +127,8 @@ class FinePPOConfig:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"vec_env must be 'subproc' or 'dummy', got {self.vec_env!r}")
+        if self.value_warmup_steps < 0:
+            raise ValueError(f"value_warmup_steps must be >= 0, got {self.value_warmup_steps}")
         for name in ("env_kwargs", "policy"):
             if not isinstance(getattr(self, name), dict):
                 raise ValueError(f"{name} must be a dict, got {getattr(self, name)!r}")
@@ -165,7 +172,15 @@ class ErraFineCallback(BaseCallback):
         self._steps0 = 0
         self._next_save = 0
 
+    def _set_value_warmup(self) -> None:
+        """Freezes everything but the value head while num_timesteps < value_warmup_steps."""
+        warm = self.num_timesteps < self.run.cfg.value_warmup_steps
+        value_params = {id(p) for p in self.run.policy.model.value_head.parameters()}
+        for p in self.run.policy.parameters():
+            p.requires_grad_(not warm or id(p) in value_params)
+
     def _on_training_start(self) -> None:
+        self._set_value_warmup()
         self._t0, self._steps0 = time.perf_counter(), self.num_timesteps
         cfg = self.run.cfg
         self._next_save = (
@@ -195,6 +210,7 @@ class ErraFineCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
+        self._set_value_warmup()  # the update that follows uses the state for num_timesteps
         self.logger.record("time/env_steps_per_s", self.steps_per_s())
         for text, values in self.per_skill.items():
             self.logger.record(f"success/{_skill_tag(text)}", float(np.mean(values)))
@@ -273,6 +289,7 @@ class FinePPORun:
             ent_coef=cfg.ent_coef,
             vf_coef=cfg.vf_coef,
             max_grad_norm=cfg.max_grad_norm,
+            target_kl=cfg.target_kl,
             policy_kwargs={"network": self.policy.model},
             seed=cfg.seed,
             device=cfg.device,
@@ -302,8 +319,13 @@ class FinePPORun:
                 raise ValueError(
                     f"--init {cfg.init} has use_tactile={pcfg.use_tactile}, run asks {cfg.use_tactile}"
                 )
-            logger.info("PPO starts from %s", cfg.init)
-            return ErraFinePolicy.from_pretrained(cfg.init, config=pcfg).train()
+            logger.info("PPO starts from %s (actor; the critic starts at zero)", cfg.init)
+            policy = ErraFinePolicy.from_pretrained(cfg.init, config=pcfg).train()
+            # BC never trains the value head: start it at V = 0 (returns are in [0, 2]) rather than
+            # at a random projection of the BC features.
+            torch.nn.init.zeros_(policy.model.value_head.weight)
+            torch.nn.init.zeros_(policy.model.value_head.bias)
+            return policy
         return ErraFinePolicy(
             ErraFineConfig(device=cfg.device, use_tactile=cfg.use_tactile, **cfg.policy)
         ).train()
@@ -364,6 +386,8 @@ class FinePPORun:
                 self.save_checkpoint()
         finally:
             self.venv.close()
+            for p in self.policy.parameters():
+                p.requires_grad_(True)
         seconds = time.perf_counter() - t0
         return FinePPOResult(
             policy=self.policy,

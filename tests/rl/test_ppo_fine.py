@@ -187,10 +187,21 @@ def test_init_from_a_bc_checkpoint(tmp_path):
     torch.manual_seed(7)
     bc = ErraFinePolicy(ErraFineConfig(device="cpu", **TINY))
     bc.save_pretrained(tmp_path / "bc")
-    run = FinePPORun(ppo_config(tmp_path, init=str(tmp_path / "bc"), policy={}))
+    run = FinePPORun(ppo_config(tmp_path, init=str(tmp_path / "bc"), policy={}, value_warmup_steps=10**6))
+    value_keys = {"model.value_head.weight", "model.value_head.bias"}
     for k, v in bc.state_dict().items():
-        torch.testing.assert_close(run.policy.state_dict()[k], v, atol=0, rtol=0)
-    run.venv.close()
+        if k in value_keys:
+            assert not run.policy.state_dict()[k].any()  # the critic starts at V = 0
+        else:
+            torch.testing.assert_close(run.policy.state_dict()[k], v, atol=0, rtol=0)
+    run.learn()  # whole run inside the value warm-up: only the value head moves
+    after = run.policy.state_dict()
+    for k, v in bc.state_dict().items():
+        if k in value_keys:
+            assert after[k].any()
+        else:
+            torch.testing.assert_close(after[k], v, atol=0, rtol=0)
+    assert all(p.requires_grad for p in run.policy.parameters())
     with pytest.raises(ValueError, match="use_tactile"):
         FinePPORun(
             ppo_config(
