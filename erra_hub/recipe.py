@@ -195,7 +195,12 @@ class RecipeRunner:
         with log.open("a") as f:
             f.write(f"$ {shlex.join(cmd)}\n")
             f.flush()
-            proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})})
+            # One BLAS/OpenMP thread per process unless the user says otherwise: small models on a busy
+            # machine run many times slower when OpenMP threads spin against other processes.
+            threads = {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+            proc = subprocess.run(
+                cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **threads, **(env or {})}
+            )
         if proc.returncode != 0:
             tail = "\n".join(log.read_text().splitlines()[-25:])
             raise RuntimeError(
