@@ -332,8 +332,10 @@ class FinePPORun:
 
     def _make_venv(self) -> VecEnv:
         cfg = self.cfg
-        # Training episodes only (even seeds); cfg.seed shifts the episode stream.
-        first = cfg.seed * 1_000_000
+        # Training episodes only (even seeds). The stream starts at train index (seed + 1) * 10^6 so that
+        # PPO's episodes (and its logged success) never replay the episodes of a BC dataset generated
+        # from the first train seeds.
+        first = (cfg.seed + 1) * 1_000_000
         thunks = [
             make_skill_env(
                 cfg.env_id, cfg.env_kwargs, split="train", rank=i, n_workers=cfg.envs, first_index=first
