@@ -20,11 +20,13 @@ train_coarse:
     num_workers: 0
 train_fine:
   bc_args:
+    policy.encoder: heightmap
+    policy.optimizer_lr: 0.001
     policy.device: cpu
     policy.push_to_hub: false
-    batch_size: 64
-    steps: 2000
-    save_freq: 2000
+    batch_size: 32
+    steps: 1500
+    save_freq: 1500
     log_freq: 100
     num_workers: 0
   ppo_args: {}
@@ -34,7 +36,7 @@ push:
   datasets: true
 evaluate:
   agent: erra
-  trials_per_task: 20
+  trials_per_task: 10
   tasks: all
   split: seen
   workers: 2

@@ -66,6 +66,9 @@ class ErraFineConfig(PreTrainedConfig):
     conv_kernels: tuple[int, ...] = (8, 4, 3)
     conv_strides: tuple[int, ...] = (4, 2, 1)
     coord_conv: bool = True  # add x/y coordinate channels: the action bins are absolute positions
+    # "image": the paper's conv block over the depth image; "heightmap": a top-down heightmap of the
+    # workspace with a spatial x/y head (beyond the paper; erra_hub/policies/erra_fine/heightmap.py)
+    encoder: str = "image"
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -105,6 +108,8 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(
                 f"depth_size {self.depth_size} must not exceed input_depth_shape {self.input_depth_shape}"
             )
+        if self.encoder not in ("image", "heightmap"):
+            raise ValueError(f"encoder must be 'image' or 'heightmap', got {self.encoder!r}")
         if self.depth_scale_m <= 0:
             raise ValueError(f"depth_scale_m must be > 0, got {self.depth_scale_m}")
         if not (len(self.conv_channels) == len(self.conv_kernels) == len(self.conv_strides) > 0):

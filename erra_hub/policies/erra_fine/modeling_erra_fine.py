@@ -199,7 +199,12 @@ class ErraFinePolicy(PreTrainedPolicy):
         self.tokenizer = ActionLanguageTokenizer(
             config.vocab, config.max_language_tokens, strict=config.strict_language
         )
-        self.model = ErraFineNetwork(config)
+        if config.encoder == "heightmap":
+            from erra_hub.policies.erra_fine.heightmap import ErraFineHeightmapNetwork
+
+            self.model = ErraFineHeightmapNetwork(config)
+        else:
+            self.model = ErraFineNetwork(config)
 
     # LeRobot API
     def get_optim_params(self):
@@ -213,7 +218,7 @@ class ErraFinePolicy(PreTrainedPolicy):
             raise ValueError(f"batch needs {DEPTH_KEY!r} (B, 1, H, W) metres; got keys {sorted(batch)}")
         if ACTION_LANGUAGE_KEY not in batch:
             raise ValueError(f"batch needs {ACTION_LANGUAGE_KEY!r} (list[str]); got keys {sorted(batch)}")
-        device = self.model.action_head.weight.device
+        device = next(self.model.parameters()).device
         depth = check_depth(batch[DEPTH_KEY], self.config)
         texts = batch[ACTION_LANGUAGE_KEY]
         texts = [texts] if isinstance(texts, str) else list(texts)
