@@ -263,7 +263,7 @@ def add_object_on_free_spot(world: World, rng: np.random.Generator, name: str, r
     placer = _Placer(rng, regions)
     for rect in world.keepout:
         placer.reserve_rect(rect)
-    for key, obj in world.objects.items():
+    for key in world.objects:
         lo, hi = world.aabb(key)
         c = (lo[:2] + hi[:2]) / 2
         placer.reserve(c, 0.0, float(np.max(hi[:2] - lo[:2])) / 2)
