@@ -1,7 +1,7 @@
 name: quickstart
 description: CPU quickstart with the offline tiny backbone (about 15 minutes on 2 cores).
 generate:
-  episodes_per_task: 8
+  episodes_per_task: 20
   tasks: all
   workers: 2
   seed_start: 0
@@ -14,8 +14,8 @@ train_coarse:
     policy.optimizer_lr: 0.001
     policy.device: cpu
     batch_size: 32
-    steps: 1500
-    save_freq: 1500
+    steps: 2500
+    save_freq: 2500
     log_freq: 100
     num_workers: 0
 train_fine:
@@ -25,8 +25,8 @@ train_fine:
     policy.device: cpu
     policy.push_to_hub: false
     batch_size: 32
-    steps: 1500
-    save_freq: 1500
+    steps: 2000
+    save_freq: 2000
     log_freq: 100
     num_workers: 0
   ppo_args: {}
