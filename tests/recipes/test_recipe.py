@@ -100,8 +100,8 @@ def test_micro_recipe_end_to_end_offline(tmp_path, monkeypatch):
         ["Open the drawer"], depth, [0]
     )
     # The card carries the report's numbers.
-    card = (tmp_path / "hub").glob("models--lab--erra-fine/snapshots/*/README.md")
-    text = next(card).read_text()
+    repo = tmp_path / "hub" / "models--lab--erra-fine"
+    text = (repo / "snapshots" / (repo / "refs" / "main").read_text() / "README.md").read_text()
     total = report["families"]["total"]
     assert f"{100 * total['task_success']:.1f}%" in text
 
