@@ -78,15 +78,36 @@ def bench_primitive(n: int) -> dict:
     return {"primitive_s": float(np.median(times))}
 
 
+def _warm(_: int) -> int:
+    import erra_hub.eval.oracle  # noqa: F401  (imports and PyBullet load happen before the clock starts)
+    from erra_hub.sim.world import World
+
+    World().close()
+    return 0
+
+
+def _rss_mb(_: int) -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _timed_pool(workers: int, episodes: int) -> tuple[int, float, float]:
+    """Decisions and wall time of ``workers`` processes each running ``episodes`` oracle episodes.
+
+    W=1 and W=2 go through the same warmed-up spawn pool, so process start-up is not timed for either.
+    """
+    with mp.get_context("spawn").Pool(workers) as pool:
+        pool.map(_warm, range(workers))
+        t = time.perf_counter()
+        decisions = sum(pool.starmap(_episodes, [(episodes, i * episodes) for i in range(workers)]))
+        wall = time.perf_counter() - t
+        return decisions, wall, max(pool.map(_rss_mb, range(workers)))
+
+
 def bench_workers(episodes: int) -> dict:
-    t = time.perf_counter()
-    d1 = _episodes(episodes, 0)
-    w1 = time.perf_counter() - t
-    t = time.perf_counter()
-    with mp.get_context("spawn").Pool(2) as pool:
-        d2 = sum(pool.starmap(_episodes, [(episodes, 0), (episodes, episodes)]))
-    w2 = time.perf_counter() - t
+    d1, w1, rss = _timed_pool(1, episodes)
+    d2, w2, _ = _timed_pool(2, episodes)
     return {
+        "env_process_max_rss_mb": rss,
         "decisions_per_s_per_core": d1 / w1,
         "w1_decisions_per_s": d1 / w1,
         "w2_decisions_per_s": d2 / w2,
