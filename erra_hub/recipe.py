@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -236,8 +237,6 @@ class RecipeRunner:
             *_flags(self.r.train_coarse.args),
         ]
         if out.exists():  # an interrupted training run: lerobot-train refuses an existing dir, start over
-            import shutil
-
             shutil.rmtree(out)
         self._run(cmd, self.out / "logs" / "train_coarse.log")
 
@@ -250,8 +249,6 @@ class RecipeRunner:
             init = out / "checkpoints" / "last" / "pretrained_model"
         if t.bc_args and not (out / "bc.done").exists():
             if out.exists():  # an interrupted BC run: start it over
-                import shutil
-
                 shutil.rmtree(out)
             cmd = [
                 _bin("lerobot-train"),

@@ -64,14 +64,12 @@ def _hull_shapes(client: int, points: np.ndarray, rgba) -> tuple[int, int]:
     verts = points[hull.vertices]
     remap = {int(v): i for i, v in enumerate(hull.vertices)}
     indices: list[int] = []
-    centroid = verts.mean(0)
     for simplex, eq in zip(hull.simplices, hull.equations, strict=True):
         tri = [remap[int(v)] for v in simplex]
         a, b, c = (verts[i] for i in tri)
         if np.dot(np.cross(b - a, c - a), eq[:3]) < 0:  # outward winding
             tri = [tri[0], tri[2], tri[1]]
         indices.extend(tri)
-    del centroid
     col = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), physicsClientId=client)
     vis = p.createVisualShape(
         p.GEOM_MESH, vertices=verts.tolist(), indices=indices, rgbaColor=rgba, physicsClientId=client

@@ -84,14 +84,6 @@ class PandaRobot:
         self.gripper_closed = False
         self._yaw = float(p.getEulerFromQuaternion(self.tcp_orientation())[2] % np.pi)
 
-    def set_tcp(self, position_m, yaw_rad: float) -> None:
-        """Teleports the arm (kinematically) to a TCP pose; only for scene set-up before physics."""
-        q = self._ik(np.asarray(position_m, float), yaw_rad)
-        for j, qj in zip(ARM_JOINTS, q, strict=True):
-            p.resetJointState(self.body, j, qj, physicsClientId=self.client)
-        self._hold_arm(q)
-        self._yaw = yaw_rad
-
     def tcp_position(self) -> np.ndarray:
         return np.array(p.getLinkState(self.body, TCP_LINK, physicsClientId=self.client)[4])
 
@@ -167,7 +159,6 @@ class PandaRobot:
         ``on_waypoint`` is called after every waypoint; returning True stops the motion early.
         """
         start = self.tcp_position()
-        # Aim from the last commanded pose (not the measured one) so small tracking errors do not add up.
         dist = float(np.linalg.norm(target_m - start))
         dyaw = yaw_rad - self._yaw
         n = max(1, int(np.ceil(max(dist / WAYPOINT_STEP_M, abs(dyaw) / YAW_STEP_PER_WAYPOINT))))

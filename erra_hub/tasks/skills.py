@@ -29,7 +29,6 @@ class SkillContext:
 
     step: Step
     target: str | None  # object key (grasp/place/cut), or None (drawer skills, Done)
-    start_opening_m: float = 0.0
 
 
 def _on_table(world: World, role: str) -> list[str]:
@@ -69,7 +68,7 @@ def resolve_target(world: World, step: Step) -> str | None:
 
 def start_skill(world: World, text: str) -> SkillContext:
     step = parse_step(text)
-    return SkillContext(step, resolve_target(world, step), world.drawer_opening_m())
+    return SkillContext(step, resolve_target(world, step))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -94,17 +93,6 @@ def skill_succeeded(world: World, ctx: SkillContext) -> bool:
     if s == Skill.CUT:
         return t is not None and bool(world.halves_of(t))
     raise AssertionError(s)
-
-
-def target_point(world: World, ctx: SkillContext) -> np.ndarray | None:
-    """Where the skill's first primitive should bring the TCP (for the auxiliary distance reward)."""
-    acts = oracle_action(world, ctx, 0)
-    if acts is None:
-        return None
-    from erra_hub.tasks.actions import action_to_pose
-
-    pose = action_to_pose(acts)
-    return np.array([pose.x_m, pose.y_m, pose.z_m])
 
 
 # ------------------------------------------------------------------------------------------------

@@ -37,7 +37,7 @@ def test_same_seed_same_depth_and_outcome(env_id):
             obs2, r, *_ = env.step(action)
             runs.append((obs[OBS_DEPTH], obs2[OBS_DEPTH], obs2[OBS_TACTILE], r))
         assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
-        assert runs[0][2:] == runs[1][2:] or np.array_equal(runs[0][2], runs[1][2])
+        assert np.array_equal(runs[0][2], runs[1][2]) and runs[0][3] == runs[1][3]
         obs3, _ = env.reset(seed=13)
         assert not np.array_equal(obs3[OBS_DEPTH], runs[0][0])
     finally:

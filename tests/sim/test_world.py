@@ -45,8 +45,8 @@ def test_tactile_zero_when_only_one_finger_touches(world):
     # Fingers close along y at yaw 0; offset the TCP in y so only one finger can reach the cube.
     world.execute(pose_to_action(0.5, 0.06, 0.025, 0.0, False))
     left, right = (world.robot.finger_contacts(f) for f in (9, 10))
-    assert world.tactile() == int(bool(left & right))
-    assert world.tactile() == 0
+    assert world.objects["cube"].body in left | right  # one finger does touch it
+    assert not left & right and world.tactile() == 0
 
 
 def test_two_worlds_in_one_process_do_not_interfere():

@@ -71,7 +71,6 @@ def test_tactile_decides_next_step_for_same_instruction(world):
 def test_success_predicates_true_and_false_on_constructed_states(world):
     ep = Episode(world, "open_drawer", 1)
     assert not ep.task.success(world)
-    world.drawer.body  # noqa: B018
     import pybullet as p
 
     p.resetJointState(world.drawer.body, 0, 0.14, physicsClientId=world.client)
@@ -90,9 +89,16 @@ def test_success_predicates_true_and_false_on_constructed_states(world):
 
     ep = Episode(world, "cut_object", 1)
     assert not ep.task.success(world)
+    from erra_hub.sim.objects import KNIFE_BLADE_LINK
+
     knife, target = world.objects[ep.task.spec.knife], world.objects[ep.task.spec.cuttable]
-    world._cut(knife, target)  # the cut mechanics, applied directly at the blade's current plane
-    assert ep.task.success(world) == bool(world.halves_of(ep.task.spec.cuttable))
+    blade = p.getLinkState(knife.body, KNIFE_BLADE_LINK, physicsClientId=world.client)[4]
+    _, orn = world.pose(target.key)
+    p.resetBasePositionAndOrientation(
+        target.body, [blade[0], blade[1], 0.05], orn, physicsClientId=world.client
+    )
+    assert world._cut(knife, target)  # the cut mechanics at the blade's plane
+    assert ep.task.success(world) and len(world.halves_of(ep.task.spec.cuttable)) == 2
 
 
 def test_instructions_fill_the_slot_and_parse_steps(world):
