@@ -5,7 +5,9 @@ report), not LeRobot's chat-message ``TrainingRecipe``. Every stage calls the sa
 would call (``erra-generate``, ``erra-train-coarse``, ``lerobot-train``, ``erra-train-fine``,
 ``erra-push``, ``erra-eval``) as a subprocess, writes under ``outputs/<recipe name>/<stage>/`` and
 leaves a ``.done`` marker holding the hash of its settings; a finished stage with unchanged settings is
-skipped, so an interrupted run continues where it stopped.
+skipped, so an interrupted run continues where it stopped. ``train_coarse`` and ``train_fine`` are
+independent (one reads the coarse pairs, the other the rollouts): with ``parallel_training: true`` (the
+default) they run side by side, one process per core, each with one BLAS thread.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import shutil
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, get_type_hints
@@ -82,6 +85,7 @@ class Recipe:
     targets: dict[str, float] = field(
         default_factory=dict
     )  # e.g. {"plan_success": 0.85, "task_success": 0.5}
+    parallel_training: bool = True  # train_coarse and train_fine side by side
 
 
 def _check_type(where: str, value: Any, tp: Any) -> None:
@@ -185,10 +189,14 @@ class RecipeRunner:
         m = self._marker(stage)
         return m.exists() and json.loads(m.read_text()).get("digest") == self._digest(stage)
 
-    def _mark(self, stage: str, seconds: float) -> None:
+    def _mark(self, stage: str, seconds: float, started: float) -> None:
         m = self._marker(stage)
         m.parent.mkdir(parents=True, exist_ok=True)
-        m.write_text(json.dumps({"digest": self._digest(stage), "seconds": seconds}))
+        m.write_text(
+            json.dumps(
+                {"digest": self._digest(stage), "seconds": seconds, "started": started, "ended": time.time()}
+            )
+        )
 
     def _run(self, cmd: list[str], log: Path, env: dict | None = None) -> None:
         log.parent.mkdir(parents=True, exist_ok=True)
@@ -270,46 +278,41 @@ class RecipeRunner:
                 cmd.append("--resume=true")
             self._run(cmd, self.out / "logs" / "train_fine_ppo.log")
 
-    def stage_push(self) -> None:
+    def stage_push(self, datasets: bool | None = None) -> None:
         p = self.r.push
         self._require(self.coarse_model(), "train_coarse")
         self._require(self.fine_model(), "train_fine")
         hub = ["--to-hub"] if p.to_hub else []
         report = self.eval_dir() / "report.json"
         rep = [f"--report={report}"] if report.exists() else []
-        self._run(
+        cmds = [
             [
                 _bin("erra-push"),
-                f"--policy-dir={self.coarse_model()}",
-                f"--repo-id={p.coarse_repo_id}",
-                f"--dataset-id={self.r.generate.coarse_repo_id}",
+                f"--policy-dir={model}",
+                f"--repo-id={repo}",
+                f"--dataset-id={dataset}",
                 f"--command=erra-run recipes/{self.r.name}.yaml",
                 *rep,
                 *hub,
-            ],
-            self.out / "logs" / "push.log",
-        )
-        self._run(
-            [
-                _bin("erra-push"),
-                f"--policy-dir={self.fine_model()}",
-                f"--repo-id={p.fine_repo_id}",
-                f"--dataset-id={self.r.generate.rollouts_repo_id}",
-                f"--command=erra-run recipes/{self.r.name}.yaml",
-                *rep,
-                *hub,
-            ],
-            self.out / "logs" / "push.log",
-        )
-        if p.datasets:
-            for root, repo in (
-                (self.coarse_data(), self.r.generate.coarse_repo_id),
-                (self.rollouts_data(), self.r.generate.rollouts_repo_id),
-            ):
-                self._run(
-                    [_bin("erra-push"), f"--dataset-dir={root}", f"--repo-id={repo}", *hub],
-                    self.out / "logs" / "push.log",
+            ]
+            for model, repo, dataset in (
+                (self.coarse_model(), p.coarse_repo_id, self.r.generate.coarse_repo_id),
+                (self.fine_model(), p.fine_repo_id, self.r.generate.rollouts_repo_id),
+            )
+        ]
+        if p.datasets if datasets is None else datasets:
+            cmds += [
+                [_bin("erra-push"), f"--dataset-dir={root}", f"--repo-id={repo}", *hub]
+                for root, repo in (
+                    (self.coarse_data(), self.r.generate.coarse_repo_id),
+                    (self.rollouts_data(), self.r.generate.rollouts_repo_id),
                 )
+            ]
+        logs = self.out / "logs"
+        with ThreadPoolExecutor(max_workers=2) as pool:  # independent repos: two at a time
+            jobs = [pool.submit(self._run, cmd, logs / f"push_{i}.log") for i, cmd in enumerate(cmds)]
+        for job in jobs:
+            job.result()
 
     def stage_evaluate(self) -> None:
         e = self.r.evaluate
@@ -343,8 +346,8 @@ class RecipeRunner:
                 self.out / "logs" / f"evaluate_{name}.log",
                 env={"HF_HUB_OFFLINE": "1"},
             )
-        # Re-render the cards now that the report exists.
-        self.stage_push()
+        # Re-render the model cards now that the report exists (the datasets are unchanged).
+        self.stage_push(datasets=False)
 
     def stage_report(self) -> dict:
         report_path = self.eval_dir() / "report.json"
@@ -354,6 +357,7 @@ class RecipeRunner:
         summary = {
             "recipe": self.r.name,
             "stage_seconds": self._stage_seconds(),
+            "total_seconds": self._busy_seconds(),
             "plan_success": tot["plan_success"],
             "task_success": tot["task_success"],
             "targets": self.r.targets,
@@ -370,6 +374,24 @@ class RecipeRunner:
             if m.exists():
                 out[s] = json.loads(m.read_text()).get("seconds")
         return out
+
+    def _busy_seconds(self) -> float:
+        """Wall seconds the stages took, stages that ran side by side counted once (union of intervals)."""
+        spans, total = [], 0.0
+        for s in STAGES:
+            m = self._marker(s)
+            if m.exists():
+                d = json.loads(m.read_text())
+                if "started" in d:
+                    spans.append((d["started"], d["ended"]))
+                else:  # a marker written before start/end times were recorded
+                    total += d.get("seconds", 0.0)
+        reach = float("-inf")
+        for a, b in sorted(spans):
+            if b > reach:
+                total += b - max(a, reach)
+                reach = b
+        return total
 
     def _require(self, path: Path, stage: str) -> None:
         if not path.exists():
@@ -390,15 +412,45 @@ class RecipeRunner:
         from rich.console import Console
 
         console = Console()
-        for i, s in enumerate(chosen, 1):
-            if s != "report" and self.is_done(s):
-                console.print(f"[{i}/{len(chosen)}] {s}: done earlier, skipped")
+        groups: list[list[str]] = []
+        for s in chosen:
+            pair = groups and groups[-1] == ["train_coarse"] and s == "train_fine"
+            if pair and self.r.parallel_training:
+                groups[-1].append(s)
+            else:
+                groups.append([s])
+        pending = [s for s in chosen if s == "report" or not self.is_done(s)]
+        result = None
+        for group in groups:
+            todo = [s for s in group if s in pending]
+            for s in group:
+                if s not in todo:
+                    console.print(f"[{chosen.index(s) + 1}/{len(chosen)}] {s}: done earlier, skipped")
+            if not todo:
                 continue
-            console.print(f"[bold][{i}/{len(chosen)}] {s}[/bold]")
-            t0 = time.perf_counter()
-            result = getattr(self, f"stage_{s}")()
-            dt = time.perf_counter() - t0
-            self._mark(s, dt)
-            console.print(f"    {s} finished in {dt:.1f} s")
+            label = " + ".join(todo)
+            console.print(f"[bold][{chosen.index(todo[0]) + 1}/{len(chosen)}] {label}[/bold]")
+            if len(todo) == 1:
+                result = self._timed(todo[0])
+                console.print(f"    {todo[0]} finished in {self.times[todo[0]]:.1f} s")
+                continue
+            with ThreadPoolExecutor(max_workers=len(todo)) as pool:
+                jobs = {s: pool.submit(self._timed, s) for s in todo}
+            errors = []
+            for s, job in jobs.items():
+                try:
+                    job.result()
+                    console.print(f"    {s} finished in {self.times[s]:.1f} s")
+                except Exception as e:  # noqa: BLE001 - the other stage's outcome is reported first
+                    errors.append(e)
+            if errors:
+                raise errors[0]
         if "report" in chosen:
             console.print_json(json.dumps(result))
+
+    def _timed(self, stage: str):
+        t0, started = time.perf_counter(), time.time()
+        result = getattr(self, f"stage_{stage}")()
+        self.times[stage] = time.perf_counter() - t0
+        self._mark(stage, self.times[stage], started)
+        return result

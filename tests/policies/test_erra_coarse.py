@@ -18,7 +18,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 
 from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig, LinearSchedulerConfig
-from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
+from erra_hub.policies.erra_coarse.modeling_erra_coarse import CLIP_MEAN, CLIP_STD, ErraCoarsePolicy
 from erra_hub.policies.erra_coarse.synthetic import FEATURES, make_episodes
 from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     GrammarConstraint,
@@ -128,11 +128,58 @@ def test_tiny_recipe_defaults():
         ({"depth_min_m": 2.0, "depth_max_m": 1.0}, "depth_min_m"),
         ({"max_target_tokens": 1}, "max_target_tokens"),
         ({"backbone": ""}, "backbone"),
+        ({"depth_input": "rgb"}, "depth_input"),
+        ({"heightmap_max_m": 0.0}, "heightmap_max_m"),
+        ({"image_crop": (0.5, 0.0, 0.6, 1.0)}, "image_crop"),
+        ({"image_crop": (0.0, 0.0, 1.0)}, "image_crop"),
+        ({"augment_shift_px": -1}, "augment_shift_px"),
+        ({"tiny_dropout": 1.0}, "tiny_dropout"),
     ],
 )
 def test_config_rejects_bad_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
         ErraCoarseConfig(device="cpu", **kwargs)
+
+
+def test_image_crop_shows_clip_only_the_cropped_part():
+    depth = torch.full((1, 1, 240, 320), 1.2)
+    depth[..., :120, :] = 0.6  # the top half is near
+    whole = ErraCoarsePolicy(tiny_config())._depth_to_clip(depth)
+    bottom = ErraCoarsePolicy(tiny_config(image_crop=(0.5, 0.0, 0.5, 1.0)))._depth_to_clip(depth)
+    assert whole[0, 0, 0, 0] > whole[0, 0, -1, 0]  # near top, far bottom
+    assert torch.allclose(bottom, bottom[:, :, -1:, :1].expand_as(bottom))  # only the far half is left
+
+
+def test_heightmap_input_shows_an_object_as_a_raised_blob():
+    from erra_hub.policies.heightmap import HEIGHTMAP_UNIT_M, HeightmapProjector
+
+    policy = ErraCoarsePolicy(tiny_config(depth_input="heightmap", heightmap_max_m=0.1))
+    empty = torch.full((1, 1, 240, 320), 2.0)  # no table in view: heights stay 0
+    x = policy._depth_to_clip(empty)
+    assert torch.allclose(x, x[:, :, :1, :1].expand_as(x))
+    hm = torch.zeros(1, 1, 48, 66)
+    hm[..., 20:28, 30:40] = 0.2 / HEIGHTMAP_UNIT_M  # a 20 cm object: clipped to intensity 1
+
+    class Fixed(HeightmapProjector):
+        def forward(self, depth_m):
+            return hm
+
+    policy.heightmap = Fixed()
+    x = policy._depth_to_clip(empty)[0, 0]
+    mid = x[x.shape[0] * 24 // 48, x.shape[1] * 35 // 66]
+    assert torch.isclose(mid, torch.tensor((1.0 - CLIP_MEAN[0]) / CLIP_STD[0]), atol=1e-4)
+    assert x[0, 0] < mid
+
+
+def test_shift_augmentation_only_in_training():
+    policy = ErraCoarsePolicy(tiny_config(augment_shift_px=4))
+    depth = torch.from_numpy(random_depth(8))[:, None]
+    policy.eval()
+    assert torch.equal(policy._depth_to_clip(depth), policy._depth_to_clip(depth))
+    policy.train()
+    torch.manual_seed(0)
+    a, b = policy._depth_to_clip(depth), policy._depth_to_clip(depth)
+    assert a.shape == b.shape and not torch.equal(a, b)
 
 
 def test_linear_schedule_decays_to_zero():

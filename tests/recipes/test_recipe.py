@@ -78,6 +78,13 @@ def test_micro_recipe_end_to_end_offline(tmp_path, monkeypatch):
     assert set(report["tasks"]) == {"grasp_round", "open_drawer"}
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert set(summary["stage_seconds"]) >= {"generate", "train_coarse", "train_fine", "push", "evaluate"}
+    # The two trainings ran side by side (parallel_training defaults to true), and the total counts them once.
+    coarse, fine = (
+        json.loads((tmp_path / "out" / ".stages" / f"{s}.done").read_text())
+        for s in ("train_coarse", "train_fine")
+    )
+    assert coarse["started"] < fine["ended"] and fine["started"] < coarse["ended"]
+    assert summary["total_seconds"] < sum(summary["stage_seconds"].values())
 
     # The pushed models load by repo id, offline, and act exactly like the local checkpoints.
     from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy

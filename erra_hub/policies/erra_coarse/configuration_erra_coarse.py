@@ -34,6 +34,7 @@ TINY = "tiny"
 PLAN_MODES = ("next_step", "infer_all")
 DEPTH_UNITS = ("mm", "m")
 IMAGE_TOKENS = ("pooled", "patches")
+DEPTH_INPUTS = ("intensity", "heightmap")
 # Keys of the coarse-pairs dataset that carry text labels, not model inputs.
 LABEL_KEYS = (NEXT_STEP_KEY, PLAN_KEY)
 
@@ -86,7 +87,19 @@ class ErraCoarseConfig(PreTrainedConfig):
         depth_unit: the unit of depth in LeRobot batches. ``lerobot-train`` reads depth in
             ``--dataset.depth_output_unit`` (default ``mm``); keep the two equal. ``predict_next_step`` always
             takes metres.
+        depth_input: how the depth image becomes CLIP's input. ``intensity`` (paper): the perspective depth
+            image as a grey image (``depth_min_m``/``depth_max_m`` below). ``heightmap``: back-projected to a
+            top-down 1 cm heightmap of the workspace (``erra_hub.policies.heightmap``), heights 0 to
+            ``heightmap_max_m`` as [0, 1] intensity. None: ``heightmap`` for a ``tiny`` image encoder (a
+            from-scratch ViT learns object counts and drawer states far faster from it), else ``intensity``.
         depth_min_m, depth_max_m: depth range mapped to CLIP's [0, 1] intensity (nearer = brighter).
+        heightmap_max_m: height mapped to intensity 1 with ``depth_input=heightmap`` (higher is clipped).
+        image_crop: ``depth_input=intensity`` only: the part of the depth image CLIP sees, as fractions of its
+            height and width ``(top, left, height, width)``; None = the whole image (paper). The scene
+            camera's workspace (table plane and 25 cm above it) lies in about ``(0.17, 0.12, 0.58, 0.76)``:
+            cropping to it gives CLIP's small input about 1.5x more pixels per object.
+        augment_shift_px: data augmentation in training mode: each image is shifted by a random offset of up to
+            this many pixels of CLIP's input (edges replicated). 0 = none (paper).
     """
 
     # Variants.
@@ -108,6 +121,7 @@ class ErraCoarseConfig(PreTrainedConfig):
     tiny_patch_size: int = 16
     tiny_vision_hidden_size: int = 64
     tiny_vision_layers: int = 2
+    tiny_dropout: float = 0.0  # T5 dropout_rate and CLIP attention_dropout of the tiny backbones
 
     # Soft prompts (peft prefix tuning with projection).
     num_virtual_tokens: int = 5
@@ -120,6 +134,10 @@ class ErraCoarseConfig(PreTrainedConfig):
     depth_unit: str = "mm"
     depth_min_m: float = 0.4  # the scene camera (sim/camera.py) sees the table at about 0.7-1.3 m
     depth_max_m: float = 1.4
+    depth_input: str | None = None
+    heightmap_max_m: float = 0.15
+    augment_shift_px: int = 0  # training only: shift each image by up to this many CLIP-input pixels
+    image_crop: tuple[float, float, float, float] | None = None  # (top, left, height, width), fractions
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -149,6 +167,23 @@ class ErraCoarseConfig(PreTrainedConfig):
             self.train_image_encoder = tiny_clip
         if self.image_tokens is None:
             self.image_tokens = "patches" if tiny_clip else "pooled"
+        if self.depth_input is None:
+            self.depth_input = "intensity"
+        if self.depth_input not in DEPTH_INPUTS:
+            raise ValueError(f"depth_input must be one of {DEPTH_INPUTS}, got {self.depth_input!r}")
+        if self.image_crop is not None:
+            self.image_crop = tuple(float(v) for v in self.image_crop)
+            top, left, height, width = self.image_crop if len(self.image_crop) == 4 else (-1, -1, -1, -1)
+            inside = min(top, left) >= 0 and min(height, width) > 0 and max(top + height, left + width) <= 1
+            if not inside:
+                raise ValueError(
+                    "image_crop must be (top, left, height, width) fractions with 0 <= top, left, "
+                    f"0 < height, width and top + height, left + width <= 1; got {self.image_crop}"
+                )
+        if self.augment_shift_px < 0:
+            raise ValueError(f"augment_shift_px must be >= 0, got {self.augment_shift_px}")
+        if not self.heightmap_max_m > 0:
+            raise ValueError(f"heightmap_max_m must be > 0, got {self.heightmap_max_m}")
         if self.optimizer_lr is None:
             self.optimizer_lr = 1e-3 if tiny_t5 else 5e-5
         if not self.optimizer_lr > 0:
@@ -163,6 +198,8 @@ class ErraCoarseConfig(PreTrainedConfig):
             raise ValueError("backbone must be a T5 checkpoint id or 'tiny', got an empty string")
         if not self.image_encoder:
             raise ValueError("image_encoder must be a CLIP checkpoint id or 'tiny', got an empty string")
+        if not 0.0 <= self.tiny_dropout < 1.0:
+            raise ValueError(f"tiny_dropout must be in [0, 1), got {self.tiny_dropout}")
         if self.tiny_d_model % self.tiny_num_heads:
             raise ValueError(
                 f"tiny_d_model ({self.tiny_d_model}) must be divisible by tiny_num_heads ({self.tiny_num_heads})"

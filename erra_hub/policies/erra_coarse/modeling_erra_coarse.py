@@ -14,10 +14,11 @@
 * Loss: token cross-entropy on the label (``transformers`` T5 loss, mean over label tokens).
 * Decoding: greedy (``generate``), optionally constrained to the action-language grammar.
 
-Depth -> CLIP: metres are clipped to ``[depth_min_m, depth_max_m]``, mapped to intensity
-``(depth_max_m - d) / (depth_max_m - depth_min_m)`` in [0, 1] (nearer = brighter), resized (bilinear,
-antialiased, no crop so the whole workspace stays in view) to CLIP's square input size, repeated to 3
-channels and normalised with CLIP's RGB mean/std.
+Depth -> CLIP (``depth_input``): ``intensity`` (paper) clips metres to ``[depth_min_m, depth_max_m]`` and
+maps them to ``(depth_max_m - d) / (depth_max_m - depth_min_m)`` in [0, 1] (nearer = brighter);
+``heightmap`` back-projects the image to a top-down 1 cm heightmap of the workspace and maps heights
+0..``heightmap_max_m`` to [0, 1]. Either is resized (bilinear, antialiased, no crop so the whole workspace
+stays in view) to CLIP's square input size, repeated to 3 channels and normalised with CLIP's RGB mean/std.
 """
 
 from __future__ import annotations
@@ -37,12 +38,14 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import OBS_STATE
 from torch import Tensor, nn
 
+from erra_hub.policies.checks import all_finite
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import TINY, ErraCoarseConfig
 from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     GrammarConstraint,
     build_tiny_tokenizer,
     canonical_text,
 )
+from erra_hub.policies.heightmap import HEIGHTMAP_UNIT_M, HeightmapProjector
 from erra_hub.tasks.language import all_steps, split_plan
 
 T = TypeVar("T", bound="ErraCoarsePolicy")
@@ -98,7 +101,7 @@ def _load_t5(config: ErraCoarseConfig, assets: Path | None, tokenizer) -> nn.Mod
             num_heads=config.tiny_num_heads,
             feed_forward_proj="gated-gelu",  # as T5 v1.1 / lm-adapt
             tie_word_embeddings=True,  # original T5 style: the lm head rescales by d_model**-0.5
-            dropout_rate=0.0,
+            dropout_rate=config.tiny_dropout,
             pad_token_id=tokenizer.pad_token_id,
             eos_token_id=tokenizer.eos_token_id,
             decoder_start_token_id=tokenizer.pad_token_id,
@@ -126,6 +129,7 @@ def _load_clip_vision(config: ErraCoarseConfig, assets: Path | None) -> nn.Modul
                 image_size=config.tiny_image_size,
                 patch_size=config.tiny_patch_size,
                 num_channels=3,
+                attention_dropout=config.tiny_dropout,
             )
         )
     try:
@@ -201,6 +205,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
         self.image_encoder = _load_clip_vision(config, assets)
         self.image_projection = nn.Linear(self.image_encoder.config.hidden_size, d_model)
         self.tactile_embedding = nn.Embedding(2, d_model) if config.use_tactile else None
+        self.heightmap = HeightmapProjector() if config.depth_input == "heightmap" else None
         self.register_buffer("clip_mean", torch.tensor(CLIP_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("clip_std", torch.tensor(CLIP_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -445,10 +450,25 @@ class ErraCoarsePolicy(PreTrainedPolicy):
 
     def _depth_to_clip(self, depth_m: Tensor) -> Tensor:
         """(B, 1, H, W) metres -> (B, 3, S, S) CLIP-normalised pixels (see module docstring)."""
-        lo, hi = self.config.depth_min_m, self.config.depth_max_m
-        x = (hi - depth_m.clamp(lo, hi)) / (hi - lo)
+        if self.heightmap is not None:
+            x = (self.heightmap(depth_m) * HEIGHTMAP_UNIT_M / self.config.heightmap_max_m).clamp(0.0, 1.0)
+        else:
+            if self.config.image_crop is not None:
+                h, w = depth_m.shape[-2:]
+                top, left, height, width = self.config.image_crop
+                r0, c0 = round(top * h), round(left * w)
+                depth_m = depth_m[
+                    ..., r0 : r0 + max(1, round(height * h)), c0 : c0 + max(1, round(width * w))
+                ]
+            lo, hi = self.config.depth_min_m, self.config.depth_max_m
+            x = (hi - depth_m.clamp(lo, hi)) / (hi - lo)
         size = self.image_encoder.config.image_size
         x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+        k = self.config.augment_shift_px
+        if self.training and k > 0:  # random translation, one offset per image
+            padded = F.pad(x, (k, k, k, k), mode="replicate")
+            off = torch.randint(0, 2 * k + 1, (x.shape[0], 2)).tolist()
+            x = torch.stack([padded[i, :, a : a + size, b : b + size] for i, (a, b) in enumerate(off)])
         return (x.expand(-1, 3, -1, -1) - self.clip_mean) / self.clip_std
 
     def _image_tokens(self, depth_m: Tensor) -> Tensor:
@@ -619,7 +639,7 @@ def _check_depth_m(depth: Any, batch: int, unit: str = "m") -> Tensor:
         depth = depth.unsqueeze(1)
     if depth.ndim != 4 or depth.shape[1] != 1 or depth.shape[0] != batch or min(depth.shape[2:]) < 1:
         raise ValueError(f"depth must be {expected} with B={batch}; got shape {tuple(depth.shape)}")
-    if not torch.isfinite(depth).all():
+    if not all_finite(depth):
         raise ValueError("depth has NaN or infinite values; replace invalid pixels (e.g. with the far plane)")
     top = float(depth.max())
     if unit == "mm" and 0 < top < _MM_LOOKS_LIKE_M / 1000.0:

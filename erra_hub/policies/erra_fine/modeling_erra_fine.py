@@ -19,6 +19,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
 from erra_hub.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY
+from erra_hub.policies.checks import all_finite
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.text_encoder import ActionLanguageEncoder, ActionLanguageTokenizer
 from erra_hub.tasks.actions import ACTION_NAMES
@@ -60,7 +61,7 @@ def check_depth(depth_m: Tensor, config: ErraFineConfig, allow_downsampled: bool
             f"got shape {tuple(depth_m.shape)}"
         )
     depth_m = depth_m.float()
-    if not torch.isfinite(depth_m).all():
+    if not all_finite(depth_m):
         raise ValueError("depth contains NaN or inf")
     lo, hi = float(depth_m.min()), float(depth_m.max())
     if lo < 0.0:

@@ -1,0 +1,75 @@
+"""Depth image -> top-down heightmap of the workspace, shared by both policies.
+
+Back-projects the simulator's perspective depth image into an orthographic heightmap whose cells are
+the x/y action bins refined ``CELLS_PER_BIN`` times (1 cm cells), as Transporter/CLIPort do. The fine
+policy's ``encoder=heightmap`` reads actions off it; the planner's ``depth_input=heightmap`` feeds it to
+its image encoder (on it an object is a blob of constant height wherever it stands, instead of a few
+pixels of depth change on a sloped table).
+
+The camera model is the simulator's nominal camera (``erra_hub.sim.camera`` constants), recomputed
+here with numpy so that the policies need no PyBullet.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from erra_hub.tasks.actions import X_BINS, X_MIN, X_STEP, Y_BINS, Y_MIN, Y_STEP
+
+# Nominal camera (must match erra_hub/sim/camera.py; a test checks it against the simulator).
+CAM_EYE_M = (0.98, 0.0, 0.82)
+CAM_TARGET_M = (0.52, 0.0, 0.0)
+CAM_UP = (-1.0, 0.0, 0.0)
+CAM_FOV_DEG = 62.0
+CELLS_PER_BIN = 2  # heightmap resolution: 1 cm cells, pooled to the 2 cm action bins
+MAX_HEIGHT_M = 0.3
+HEIGHTMAP_UNIT_M = 0.1  # HeightmapProjector's output is height / HEIGHTMAP_UNIT_M
+
+
+def camera_to_world() -> np.ndarray:
+    """The 4x4 eye-to-world transform of the nominal camera (OpenGL convention, -z forward)."""
+    eye, target, up = (np.asarray(v, float) for v in (CAM_EYE_M, CAM_TARGET_M, CAM_UP))
+    f = target - eye
+    f /= np.linalg.norm(f)
+    s = np.cross(f, up)
+    s /= np.linalg.norm(s)
+    u = np.cross(s, f)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = s, u, -f, eye
+    return m
+
+
+class HeightmapProjector(nn.Module):
+    """(B, 1, H, W) depth metres -> (B, 1, X_BINS*2, Y_BINS*2) heights above the table / HEIGHTMAP_UNIT_M."""
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer(
+            "cam2world", torch.tensor(camera_to_world(), dtype=torch.float32), persistent=False
+        )
+        self.nx, self.ny = X_BINS * CELLS_PER_BIN, Y_BINS * CELLS_PER_BIN
+        self.cell = X_STEP / CELLS_PER_BIN
+        self.x0, self.y0 = X_MIN - X_STEP / 2, Y_MIN - Y_STEP / 2
+
+    def forward(self, depth_m: Tensor) -> Tensor:
+        if depth_m.shape[-1] > 160:  # every other pixel: still ~2 points per 1 cm cell, 4x cheaper
+            depth_m = depth_m[:, :, ::2, ::2]
+        b, _, h, w = depth_m.shape
+        d = depth_m[:, 0]
+        t = float(np.tan(np.radians(CAM_FOV_DEG) / 2))
+        u = (torch.arange(w, device=d.device, dtype=d.dtype) + 0.5) / w * 2 - 1
+        v = 1 - (torch.arange(h, device=d.device, dtype=d.dtype) + 0.5) / h * 2
+        xe = u.view(1, 1, w) * t * (w / h) * d
+        ye = v.view(1, h, 1) * t * d
+        pts = torch.stack([xe, ye, -d, torch.ones_like(d)], dim=-1) @ self.cam2world.T  # (B, H, W, 4)
+        xi = ((pts[..., 0] - self.x0) / self.cell).floor().long()
+        yi = ((pts[..., 1] - self.y0) / self.cell).floor().long()
+        z = pts[..., 2].clamp(0.0, MAX_HEIGHT_M)
+        ok = (xi >= 0) & (xi < self.nx) & (yi >= 0) & (yi < self.ny) & (d > 0)
+        flat = torch.where(ok, xi * self.ny + yi, torch.zeros_like(xi)).view(b, -1)
+        vals = torch.where(ok, z, torch.zeros_like(z)).view(b, -1)
+        out = torch.zeros(b, self.nx * self.ny, device=d.device, dtype=d.dtype)
+        out = out.scatter_reduce(1, flat, vals, reduce="amax", include_self=True)
+        return (out.view(b, 1, self.nx, self.ny) / HEIGHTMAP_UNIT_M).contiguous()
