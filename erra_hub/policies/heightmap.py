@@ -52,24 +52,34 @@ class HeightmapProjector(nn.Module):
         self.nx, self.ny = X_BINS * CELLS_PER_BIN, Y_BINS * CELLS_PER_BIN
         self.cell = X_STEP / CELLS_PER_BIN
         self.x0, self.y0 = X_MIN - X_STEP / 2, Y_MIN - Y_STEP / 2
+        self._rays: dict[tuple, Tensor] = {}
+
+    def rays(self, h: int, w: int, device: torch.device) -> Tensor:
+        """(3, h, w): the world displacement of each pixel's point per metre of depth (cached per size)."""
+        key = (h, w, str(device))
+        if key not in self._rays:
+            t = float(np.tan(np.radians(CAM_FOV_DEG) / 2))
+            u = (torch.arange(w, dtype=torch.float32) + 0.5) / w * 2 - 1
+            v = 1 - (torch.arange(h, dtype=torch.float32) + 0.5) / h * 2
+            cam = torch.stack(
+                [u.view(1, w).expand(h, w) * t * (w / h), v.view(h, 1).expand(h, w) * t, -torch.ones(h, w)]
+            )
+            self._rays[key] = torch.einsum("ij,jhw->ihw", self.cam2world[:3, :3].cpu(), cam).to(device)
+        return self._rays[key]
 
     def forward(self, depth_m: Tensor) -> Tensor:
         if depth_m.shape[-1] > 160:  # every other pixel: still ~2 points per 1 cm cell, 4x cheaper
             depth_m = depth_m[:, :, ::2, ::2]
         b, _, h, w = depth_m.shape
         d = depth_m[:, 0]
-        t = float(np.tan(np.radians(CAM_FOV_DEG) / 2))
-        u = (torch.arange(w, device=d.device, dtype=d.dtype) + 0.5) / w * 2 - 1
-        v = 1 - (torch.arange(h, device=d.device, dtype=d.dtype) + 0.5) / h * 2
-        xe = u.view(1, 1, w) * t * (w / h) * d
-        ye = v.view(1, h, 1) * t * d
-        pts = torch.stack([xe, ye, -d, torch.ones_like(d)], dim=-1) @ self.cam2world.T  # (B, H, W, 4)
-        xi = ((pts[..., 0] - self.x0) / self.cell).floor().long()
-        yi = ((pts[..., 1] - self.y0) / self.cell).floor().long()
-        z = pts[..., 2].clamp(0.0, MAX_HEIGHT_M)
+        ray = self.rays(h, w, d.device).to(d.dtype)
+        eye = self.cam2world[:3, 3].tolist()
+        xi = (((eye[0] - self.x0) + d * ray[0]) / self.cell).floor().long()
+        yi = (((eye[1] - self.y0) + d * ray[1]) / self.cell).floor().long()
+        z = (eye[2] + d * ray[2]).clamp(0.0, MAX_HEIGHT_M)
         ok = (xi >= 0) & (xi < self.nx) & (yi >= 0) & (yi < self.ny) & (d > 0)
-        flat = torch.where(ok, xi * self.ny + yi, torch.zeros_like(xi)).view(b, -1)
-        vals = torch.where(ok, z, torch.zeros_like(z)).view(b, -1)
+        flat = torch.where(ok, xi * self.ny + yi, 0).view(b, -1)
+        vals = torch.where(ok, z, 0.0).view(b, -1)
         out = torch.zeros(b, self.nx * self.ny, device=d.device, dtype=d.dtype)
         out = out.scatter_reduce(1, flat, vals, reduce="amax", include_self=True)
         return (out.view(b, 1, self.nx, self.ny) / HEIGHTMAP_UNIT_M).contiguous()

@@ -35,6 +35,7 @@ TABLE_CENTER = (0.4, 0.0, -0.3)
 FLOOR_Z = -0.05  # anything below this has fallen off the table or through it
 MAX_SPEED = 4.0  # m/s: faster means the solver exploded
 CUT_TRIGGER_M = 0.004  # blade within this distance of a cuttable -> the cut happens
+CUT_SPREAD_M = 0.012  # the blade pushes each half this far out of its plane: a cut is visible (~2.8 cm gap)
 
 
 @dataclass
@@ -259,7 +260,7 @@ class World:
         if min((d < 0).sum(), (d > 0).sum()) < 0.08 * len(d):
             return False
         neg, posi = split_points(obj.local_points, n_local, offset)
-        gap = KNIFE_BLADE[1] / 2 + 0.002
+        gap = KNIFE_BLADE[1] / 2 + CUT_SPREAD_M
         self.remove_object(obj.key)
         for i, (pts, sign) in enumerate(((neg, -1.0), (posi, 1.0))):
             shift = sign * gap * normal_w

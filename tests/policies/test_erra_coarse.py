@@ -114,6 +114,7 @@ def test_config_defaults_are_the_paper_recipe():
 def test_tiny_recipe_defaults():
     cfg = tiny_config()
     assert (cfg.train_backbone, cfg.train_image_encoder, cfg.image_tokens) == (True, True, "patches")
+    assert cfg.depth_input == "height" and ErraCoarseConfig(device="cpu").depth_input == "intensity"
     assert cfg.optimizer_lr == 1e-3
     assert ErraCoarseConfig(device="cpu", plan_mode="infer_all").max_target_tokens == 160
     assert ErraCoarseConfig(device="cpu", backbone="tiny", train_backbone=False).train_backbone is False
@@ -148,6 +149,28 @@ def test_image_crop_shows_clip_only_the_cropped_part():
     bottom = ErraCoarsePolicy(tiny_config(image_crop=(0.5, 0.0, 0.5, 1.0)))._depth_to_clip(depth)
     assert whole[0, 0, 0, 0] > whole[0, 0, -1, 0]  # near top, far bottom
     assert torch.allclose(bottom, bottom[:, :, -1:, :1].expand_as(bottom))  # only the far half is left
+
+
+def test_height_input_is_flat_on_the_empty_table_and_raised_on_objects():
+    from erra_hub.sim.camera import CameraParams
+    from erra_hub.sim.world import World
+
+    policy = ErraCoarsePolicy(tiny_config(depth_input="height"))
+    w = World()
+    try:
+        w.reset_world(CameraParams.nominal())
+        table = torch.from_numpy(w.depth_m())[None, None]
+        w.add_object("cube", "distractor", (0.5, 0.0), 0.0, 1.0, key="cube")
+        w.settle()
+        top = w.aabb("cube")[1][2]
+        scene = torch.from_numpy(w.depth_m())[None, None]
+    finally:
+        w.close()
+    flat = policy._heights(table)[0, 0]
+    assert flat[160:].abs().max() < 0.01  # the near half of the table (no robot there) is at height 0
+    raised = policy._heights(scene)[0, 0] - flat
+    assert abs(float(raised.max()) - top) < 0.01  # the cube's top face, at its height
+    assert float(policy._depth_to_clip(scene).mean()) > float(policy._depth_to_clip(table).mean())
 
 
 def test_heightmap_input_shows_an_object_as_a_raised_blob():

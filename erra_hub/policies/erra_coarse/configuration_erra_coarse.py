@@ -34,7 +34,7 @@ TINY = "tiny"
 PLAN_MODES = ("next_step", "infer_all")
 DEPTH_UNITS = ("mm", "m")
 IMAGE_TOKENS = ("pooled", "patches")
-DEPTH_INPUTS = ("intensity", "heightmap")
+DEPTH_INPUTS = ("intensity", "height", "heightmap")
 # Keys of the coarse-pairs dataset that carry text labels, not model inputs.
 LABEL_KEYS = (NEXT_STEP_KEY, PLAN_KEY)
 
@@ -88,13 +88,17 @@ class ErraCoarseConfig(PreTrainedConfig):
             ``--dataset.depth_output_unit`` (default ``mm``); keep the two equal. ``predict_next_step`` always
             takes metres.
         depth_input: how the depth image becomes CLIP's input. ``intensity`` (paper): the perspective depth
-            image as a grey image (``depth_min_m``/``depth_max_m`` below). ``heightmap``: back-projected to a
+            image as a grey image (``depth_min_m``/``depth_max_m`` below). ``height``: the same perspective
+            image, each pixel's height above the table (from the nominal camera model, 0 to
+            ``heightmap_max_m`` as [0, 1]): the table's depth gradient is gone and a 3 cm object is 20% of
+            the range instead of 3%. ``heightmap``: back-projected to a
             top-down 1 cm heightmap of the workspace (``erra_hub.policies.heightmap``), heights 0 to
-            ``heightmap_max_m`` as [0, 1] intensity. None: ``heightmap`` for a ``tiny`` image encoder (a
-            from-scratch ViT learns object counts and drawer states far faster from it), else ``intensity``.
+            ``heightmap_max_m`` as [0, 1] intensity. None: ``height`` for a ``tiny`` image encoder (a from-scratch
+            ViT tells object counts and cut objects apart far better from it), else ``intensity`` (what a
+            pretrained CLIP expects).
         depth_min_m, depth_max_m: depth range mapped to CLIP's [0, 1] intensity (nearer = brighter).
         heightmap_max_m: height mapped to intensity 1 with ``depth_input=heightmap`` (higher is clipped).
-        image_crop: ``depth_input=intensity`` only: the part of the depth image CLIP sees, as fractions of its
+        image_crop: ``depth_input=intensity`` or ``height``: the part of the depth image CLIP sees, as fractions of its
             height and width ``(top, left, height, width)``; None = the whole image (paper). The scene
             camera's workspace (table plane and 25 cm above it) lies in about ``(0.17, 0.12, 0.58, 0.76)``:
             cropping to it gives CLIP's small input about 1.5x more pixels per object.
@@ -168,7 +172,7 @@ class ErraCoarseConfig(PreTrainedConfig):
         if self.image_tokens is None:
             self.image_tokens = "patches" if tiny_clip else "pooled"
         if self.depth_input is None:
-            self.depth_input = "intensity"
+            self.depth_input = "height" if tiny_clip else "intensity"
         if self.depth_input not in DEPTH_INPUTS:
             raise ValueError(f"depth_input must be one of {DEPTH_INPUTS}, got {self.depth_input!r}")
         if self.image_crop is not None:

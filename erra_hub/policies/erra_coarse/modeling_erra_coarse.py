@@ -206,6 +206,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
         self.image_projection = nn.Linear(self.image_encoder.config.hidden_size, d_model)
         self.tactile_embedding = nn.Embedding(2, d_model) if config.use_tactile else None
         self.heightmap = HeightmapProjector() if config.depth_input == "heightmap" else None
+        self.height_projector = HeightmapProjector() if config.depth_input == "height" else None
         self.register_buffer("clip_mean", torch.tensor(CLIP_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("clip_std", torch.tensor(CLIP_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -453,15 +454,16 @@ class ErraCoarsePolicy(PreTrainedPolicy):
         if self.heightmap is not None:
             x = (self.heightmap(depth_m) * HEIGHTMAP_UNIT_M / self.config.heightmap_max_m).clamp(0.0, 1.0)
         else:
+            if self.config.depth_input == "height":
+                x = (self._heights(depth_m) / self.config.heightmap_max_m).clamp(0.0, 1.0)
+            else:
+                lo, hi = self.config.depth_min_m, self.config.depth_max_m
+                x = (hi - depth_m.clamp(lo, hi)) / (hi - lo)
             if self.config.image_crop is not None:
-                h, w = depth_m.shape[-2:]
+                h, w = x.shape[-2:]
                 top, left, height, width = self.config.image_crop
                 r0, c0 = round(top * h), round(left * w)
-                depth_m = depth_m[
-                    ..., r0 : r0 + max(1, round(height * h)), c0 : c0 + max(1, round(width * w))
-                ]
-            lo, hi = self.config.depth_min_m, self.config.depth_max_m
-            x = (hi - depth_m.clamp(lo, hi)) / (hi - lo)
+                x = x[..., r0 : r0 + max(1, round(height * h)), c0 : c0 + max(1, round(width * w))]
         size = self.image_encoder.config.image_size
         x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
         k = self.config.augment_shift_px
@@ -470,6 +472,11 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             off = torch.randint(0, 2 * k + 1, (x.shape[0], 2)).tolist()
             x = torch.stack([padded[i, :, a : a + size, b : b + size] for i, (a, b) in enumerate(off)])
         return (x.expand(-1, 3, -1, -1) - self.clip_mean) / self.clip_std
+
+    def _heights(self, depth_m: Tensor) -> Tensor:
+        """(B, 1, H, W) depth metres -> each pixel's height above the table in metres (nominal camera)."""
+        ray_z = self.height_projector.rays(*depth_m.shape[-2:], depth_m.device)[2]
+        return self.height_projector.cam2world[2, 3] + depth_m * ray_z
 
     def _image_tokens(self, depth_m: Tensor) -> Tensor:
         """I_e: (B, 1, d_model) from CLIP's pooled output, or (B, 1 + patches, d_model) with ``image_tokens=patches``."""
