@@ -1,7 +1,7 @@
 name: quickstart
 description: CPU quickstart with the offline tiny backbone (about 15 minutes on 2 cores).
 generate:
-  episodes_per_task: 40
+  episodes_per_task: 30
   tasks: all
   workers: 2
   seed_start: 0
@@ -12,12 +12,12 @@ train_coarse:
     policy.train_backbone: true
     policy.train_image_encoder: true
     policy.optimizer_lr: 0.001
-    policy.depth_input: height
+    policy.depth_input: intensity
     policy.image_crop: "[0.17,0.12,0.58,0.76]"
     policy.device: cpu
     batch_size: 32
-    steps: 1500
-    save_freq: 1500
+    steps: 2500
+    save_freq: 2500
     log_freq: 100
     num_workers: 0
 train_fine:

@@ -114,7 +114,7 @@ def test_config_defaults_are_the_paper_recipe():
 def test_tiny_recipe_defaults():
     cfg = tiny_config()
     assert (cfg.train_backbone, cfg.train_image_encoder, cfg.image_tokens) == (True, True, "patches")
-    assert cfg.depth_input == "height" and ErraCoarseConfig(device="cpu").depth_input == "intensity"
+    assert cfg.depth_input == "intensity" and tiny_config(depth_input="height").depth_input == "height"
     assert cfg.optimizer_lr == 1e-3
     assert ErraCoarseConfig(device="cpu", plan_mode="infer_all").max_target_tokens == 160
     assert ErraCoarseConfig(device="cpu", backbone="tiny", train_backbone=False).train_backbone is False

@@ -93,9 +93,9 @@ class ErraCoarseConfig(PreTrainedConfig):
             ``heightmap_max_m`` as [0, 1]): the table's depth gradient is gone and a 3 cm object is 20% of
             the range instead of 3%. ``heightmap``: back-projected to a
             top-down 1 cm heightmap of the workspace (``erra_hub.policies.heightmap``), heights 0 to
-            ``heightmap_max_m`` as [0, 1] intensity. None: ``height`` for a ``tiny`` image encoder (a from-scratch
-            ViT tells object counts and cut objects apart far better from it), else ``intensity`` (what a
-            pretrained CLIP expects).
+            ``heightmap_max_m`` as [0, 1] intensity. (Measured on the CPU quickstart data,
+            a from-scratch ``tiny`` ViT did not learn better from ``height`` or ``heightmap``; they are kept
+            as options for larger runs.)
         depth_min_m, depth_max_m: depth range mapped to CLIP's [0, 1] intensity (nearer = brighter).
         heightmap_max_m: height mapped to intensity 1 with ``depth_input=heightmap`` (higher is clipped).
         image_crop: ``depth_input=intensity`` or ``height``: the part of the depth image CLIP sees, as fractions of its
@@ -138,7 +138,7 @@ class ErraCoarseConfig(PreTrainedConfig):
     depth_unit: str = "mm"
     depth_min_m: float = 0.4  # the scene camera (sim/camera.py) sees the table at about 0.7-1.3 m
     depth_max_m: float = 1.4
-    depth_input: str | None = None
+    depth_input: str = "intensity"
     heightmap_max_m: float = 0.15
     augment_shift_px: int = 0  # training only: shift each image by up to this many CLIP-input pixels
     image_crop: tuple[float, float, float, float] | None = None  # (top, left, height, width), fractions
@@ -171,8 +171,6 @@ class ErraCoarseConfig(PreTrainedConfig):
             self.train_image_encoder = tiny_clip
         if self.image_tokens is None:
             self.image_tokens = "patches" if tiny_clip else "pooled"
-        if self.depth_input is None:
-            self.depth_input = "height" if tiny_clip else "intensity"
         if self.depth_input not in DEPTH_INPUTS:
             raise ValueError(f"depth_input must be one of {DEPTH_INPUTS}, got {self.depth_input!r}")
         if self.image_crop is not None:
