@@ -3,6 +3,10 @@
     python benchmarks/bench_coarse.py --dataset-root DIR --repo-id lab/erra-coarse-pairs --out outputs/bench_coarse
     python benchmarks/bench_coarse.py --synthetic 200 --out outputs/bench_coarse_synthetic   # no dataset needed
     python benchmarks/bench_coarse.py --latency-only --out outputs/bench_coarse_latency
+    # the quickstart's planner settings, a separate test-split dataset, erra taken from a trained checkpoint:
+    python benchmarks/bench_coarse.py --dataset-root outputs/quickstart/data/erra-coarse-pairs \
+        --test-root TEST_ROOT --steps 2500 --set image_crop='[0.17,0.12,0.58,0.76]' \
+        --erra-checkpoint outputs/quickstart/train_coarse/checkpoints/last/pretrained_model --out OUT
 
 1. Trains the ``tiny`` planner the LeRobot way (``lerobot-train``'s ``train()`` with erra-train-coarse's
    defaults: train split, ``--epochs`` epochs) for each variant: ``erra`` (next step), ``no_touch``
@@ -33,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
 from erra_hub.constants import DEPTH_KEY, FAMILY_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY, TASK_ID_KEY
 
@@ -62,7 +67,11 @@ def train_variant(name: str, repo_id: str, root: Path, out: Path, args) -> tuple
     from erra_hub.scripts.erra_train_coarse import apply_erra_defaults
 
     policy = ErraCoarseConfig(
-        device="cpu", backbone="tiny", image_encoder="tiny", num_epochs=args.epochs, **VARIANTS[name]
+        device="cpu",
+        backbone="tiny",
+        image_encoder="tiny",
+        num_epochs=args.epochs,
+        **{**args.policy_overrides, **VARIANTS[name]},
     )
     cfg = TrainPipelineConfig(
         dataset=DatasetConfig(repo_id=repo_id, root=str(root)),
@@ -73,8 +82,9 @@ def train_variant(name: str, repo_id: str, root: Path, out: Path, args) -> tuple
         log_freq=100,
         save_freq=0,
         seed=0,
+        **({"steps": args.steps} if args.steps else {}),
     )
-    apply_erra_defaults(cfg, argv=[])
+    apply_erra_defaults(cfg, argv=["--steps"] if args.steps else [])
     shutil.rmtree(cfg.output_dir, ignore_errors=True)  # lerobot-train refuses an existing output dir
     saved_argv, sys.argv = sys.argv, [sys.argv[0]]  # train() re-reads CLI path flags
     start = time.perf_counter()
@@ -295,6 +305,20 @@ def main() -> None:
     parser.add_argument("--synthetic", type=int, default=0, help="episodes of synthetic data instead")
     parser.add_argument("--variants", default="erra,no_touch,infer_all")
     parser.add_argument("--epochs", type=float, default=10.0)
+    parser.add_argument("--steps", type=int, default=0, help="training steps (instead of --epochs)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an ErraCoarseConfig field (repeatable)",
+    )
+    parser.add_argument(
+        "--test-root", type=Path, help="test frames from this dataset (default: --dataset-root)"
+    )
+    parser.add_argument(
+        "--erra-checkpoint", type=Path, help="evaluate this checkpoint as 'erra' (no training)"
+    )
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--num-workers", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads for training and latency")
@@ -304,6 +328,12 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs/bench_coarse"))
     parser.add_argument("--latency-worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    args.policy_overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set needs KEY=VALUE, got {item!r}")
+        args.policy_overrides[key] = yaml.safe_load(value)
     if args.latency_worker:
         print(json.dumps(latency_worker(args.latency_worker, args.threads, args.n)))
         return
@@ -332,9 +362,14 @@ def main() -> None:
                 raise SystemExit("give --dataset-root (or --synthetic N, or --latency-only)")
             root, repo_id = args.dataset_root, args.repo_id
             report["data"] = f"{repo_id} at {root}"
-        frames = test_frames(repo_id, root)
+        frames = test_frames(repo_id, args.test_root or root)
+        report["test_data"] = str(args.test_root or root)
+        report["settings"] = {"steps": args.steps or None, "epochs": args.epochs, **args.policy_overrides}
         for name in [v for v in args.variants.split(",") if v]:
-            ckpt, seconds = train_variant(name, repo_id, root, args.out, args)
+            if name == "erra" and args.erra_checkpoint:
+                ckpt, seconds = args.erra_checkpoint, float("nan")  # trained elsewhere (e.g. the quickstart)
+            else:
+                ckpt, seconds = train_variant(name, repo_id, root, args.out, args)
             report["variants"][name] = {
                 "train_s": seconds,
                 "checkpoint": str(ckpt),

@@ -97,7 +97,7 @@ class ErraCoarseConfig(PreTrainedConfig):
             a from-scratch ``tiny`` ViT did not learn better from ``height`` or ``heightmap``; they are kept
             as options for larger runs.)
         depth_min_m, depth_max_m: depth range mapped to CLIP's [0, 1] intensity (nearer = brighter).
-        heightmap_max_m: height mapped to intensity 1 with ``depth_input=heightmap`` (higher is clipped).
+        heightmap_max_m: height mapped to intensity 1 with ``depth_input=height`` or ``heightmap`` (higher is clipped).
         image_crop: ``depth_input=intensity`` or ``height``: the part of the depth image CLIP sees, as fractions of its
             height and width ``(top, left, height, width)``; None = the whole image (paper). The scene
             camera's workspace (table plane and 25 cm above it) lies in about ``(0.17, 0.12, 0.58, 0.76)``:
