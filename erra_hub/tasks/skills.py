@@ -25,10 +25,17 @@ PUSH_STANDOFF_M = 0.045
 
 @dataclass
 class SkillContext:
-    """A step being executed, with the object it acts on (fixed when the step starts)."""
+    """A step being executed, with the object it acts on (fixed when the step starts).
+
+    ``target`` is the object the scripted oracle acts on. An indefinite step ("Grasp an object",
+    "Grasp a round object") is also done by grasping any other object of its kind that lay on the
+    table when the step started: those are its ``alternatives`` (the oracle's closest-first choice is
+    only its tie-break, and the task is served as well).
+    """
 
     step: Step
     target: str | None  # object key (grasp/place/cut), or None (drawer skills, Done)
+    alternatives: tuple[str, ...] = ()
 
 
 def _on_table(world: World, role: str) -> list[str]:
@@ -68,7 +75,9 @@ def resolve_target(world: World, step: Step) -> str | None:
 
 def start_skill(world: World, text: str) -> SkillContext:
     step = parse_step(text)
-    return SkillContext(step, resolve_target(world, step))
+    role = {Skill.GRASP_OBJECT: TRASH, Skill.GRASP_ROUND: ROUND}.get(step.skill)
+    alternatives = tuple(sorted(_on_table(world, role))) if role is not None else ()
+    return SkillContext(step, resolve_target(world, step), alternatives)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -79,7 +88,8 @@ def skill_succeeded(world: World, ctx: SkillContext) -> bool:
     if s == Skill.DONE:
         return True
     if s in (Skill.GRASP_OBJECT, Skill.GRASP_ROUND, Skill.GRASP_NAMED):
-        return t is not None and world.held_key() == t and world.is_lifted(t)
+        held = world.held_key()
+        return t is not None and (held == t or held in ctx.alternatives) and world.is_lifted(held)
     if s == Skill.PLACE_BIN:
         return t is not None and world.in_fixture(t, "bin") and world.held_key() != t
     if s == Skill.PLACE_BOX:

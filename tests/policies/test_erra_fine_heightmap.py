@@ -25,3 +25,60 @@ def test_heightmap_policy_round_trip_and_bc_loss(tmp_path):
     loss, info = policy.forward(batch)
     loss.backward()
     assert torch.isfinite(loss) and any(p.grad is not None for p in policy.parameters())
+
+
+def _two_target_map(policy):
+    """Replaces the network output: the x/y map has two equal peaks, (2, 3) and (10, 20), plus (10, 19)."""
+    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
+
+    nx, ny = ACTION_NVEC[:2]
+    xy = torch.full((1, nx, ny), -10.0)
+    xy[0, 2, 3] = 5.0
+    xy[0, 10, 20] = xy[0, 10, 19] = 4.9  # row 10 holds more mass; column 3 the single largest cell
+    lx, ly = torch.logsumexp(xy, 2), torch.logsumexp(xy, 1)
+    rest = torch.zeros(1, sum(ACTION_NVEC[2:]))
+
+    def forward(depth_m, token_ids, tactile):
+        b = depth_m.shape[0]
+        logits = torch.cat([lx, ly, rest], 1).expand(b, -1)
+        return ErraFineOutput(logits, torch.zeros(b, 1), xy.flatten(1).expand(b, -1))
+
+    policy.model.forward = forward
+
+
+def test_joint_xy_decodes_a_cell_of_the_map_where_marginals_mix_two_targets():
+    depth = np.full((1, 240, 320), 0.9, np.float32)
+    joint = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap"))
+    _two_target_map(joint)
+    assert tuple(joint.act(depth, ["Grasp an object"], np.array([0]))[0, :2]) == (2, 3)
+    torch.manual_seed(0)
+    samples = joint.act(np.repeat(depth, 64, 0), ["Grasp an object"] * 64, np.zeros(64), deterministic=False)
+    sampled = {tuple(int(v) for v in a[:2]) for a in samples}
+    assert sampled <= {(2, 3), (10, 20), (10, 19)}
+    marginal = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", joint_xy=False))
+    _two_target_map(marginal)
+    assert tuple(marginal.act(depth, ["Grasp an object"], np.array([0]))[0, :2]) == (10, 3)  # empty table
+
+
+def test_joint_xy_bc_learns_the_target_cell():
+    torch.manual_seed(0)
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", bc_label_sigma_bins=1.0))
+    rng = np.random.default_rng(0)
+    depth = torch.from_numpy(rng.uniform(0.85, 0.95, (4, 1, 240, 320)).astype(np.float32))
+    batch = {
+        "observation.images.depth": depth,
+        "observation.state": torch.zeros(4, 1),
+        "observation.action_language": ["Grasp an object"] * 4,
+        "action": torch.tensor([[7.0, 9.0, 1.0, 2.0, 1.0]] * 4),
+    }
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    first = None
+    for _ in range(40):
+        loss, info = policy.forward(batch)
+        first = loss.item() if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.7 * first and info["loss_x"] == info["loss_y"]
+    a = policy.act(depth[:, 0].numpy(), ["Grasp an object"] * 4, np.zeros(4))
+    assert (a[:, :2] == [7, 9]).all()

@@ -108,3 +108,21 @@ def test_instructions_fill_the_slot_and_parse_steps(world):
     assert item in ep.instruction
     for s in ep.oracle_plan():
         parse_step(s)
+
+
+def test_an_indefinite_grasp_succeeds_on_any_object_of_its_kind_but_not_on_others(world):
+    from erra_hub.tasks.skills import oracle_action, skill_succeeded, start_skill
+
+    seed = next(s for s in range(1, 40, 2) if len(Episode(world, "clean_table", s).task.spec.trash) >= 2)
+    Episode(world, "clean_table", seed)
+    ctx = start_skill(world, "Grasp an object")
+    other = next(k for k in ctx.alternatives if k != ctx.target)  # not the oracle's (closest) choice
+    assert set(ctx.alternatives) >= {ctx.target, other}
+    scripted = start_skill(world, "Grasp an object")
+    scripted.target = other
+    for k in range(scripted.step.length):
+        world.execute(oracle_action(world, scripted, k))
+    assert world.held_key() == other and skill_succeeded(world, ctx)
+    named = start_skill(world, "Grasp an object")
+    named.alternatives = ()  # a definite grasp of the oracle's target: holding another object fails
+    assert not skill_succeeded(world, named)

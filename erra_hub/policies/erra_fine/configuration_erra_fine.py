@@ -69,6 +69,11 @@ class ErraFineConfig(PreTrainedConfig):
     # "image": the paper's conv block over the depth image; "heightmap": a top-down heightmap of the
     # workspace with a spatial x/y head (beyond the paper; erra_hub/policies/erra_fine/heightmap.py)
     encoder: str = "image"
+    # heightmap encoder only: BC trains the joint x/y map (one cross-entropy over its X_BINS*Y_BINS cells)
+    # and the deterministic action is its argmax cell. False: the two marginals, as SB3's MultiCategorical
+    # sees them (with several valid targets, e.g. two trash objects, argmax marginals can mix the x of one
+    # with the y of the other and grasp empty table).
+    joint_xy: bool = True
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256

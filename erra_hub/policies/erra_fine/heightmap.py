@@ -113,7 +113,11 @@ class ErraFineHeightmapNetwork(nn.Module):
         from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
 
         latent = self.encode(depth_m, token_ids, tactile)
-        return ErraFineOutput(logits=self.action_head(latent), value=self.value_head(latent))
+        return ErraFineOutput(
+            logits=self.action_head(latent),
+            value=self.value_head(latent),
+            xy_logits=latent[:, : self.action_head.n_map],
+        )
 
     def split_logits(self, logits: Tensor) -> tuple[Tensor, ...]:
         return torch.split(logits, list(self.config.action_nvec), dim=1)

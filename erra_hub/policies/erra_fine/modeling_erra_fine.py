@@ -94,10 +94,12 @@ def check_tactile(tactile, batch_size: int) -> Tensor:
 
 @dataclass
 class ErraFineOutput:
-    """Network output: ``logits`` (B, sum(action_nvec)) concatenated per coordinate, ``value`` (B, 1)."""
+    """Network output: ``logits`` (B, sum(action_nvec)) concatenated per coordinate, ``value`` (B, 1);
+    ``xy_logits`` (B, X_BINS * Y_BINS), the joint x/y map (x-major) where the network has one."""
 
     logits: Tensor
     value: Tensor
+    xy_logits: Tensor | None = None
 
 
 class ErraFineNetwork(nn.Module):
@@ -245,18 +247,43 @@ class ErraFinePolicy(PreTrainedPolicy):
         if target.ndim == 3:  # (B, 1, 5) when an action horizon of 1 is requested
             target = target[:, 0]
         target = self._check_action_bins(target)
-        logits = self.model.split_logits(self.model(depth, ids, tactile).logits)
+        out = self.model(depth, ids, tactile)
+        logits = self.model.split_logits(out.logits)
         losses = [
             F.cross_entropy(lg, self._soft_target(i, target[:, i], lg.shape[1]))
             for i, lg in enumerate(logits)
         ]
+        joint = self._joint_xy(out)
+        if joint is not None:  # x and y from one cross-entropy on the joint map (weight 2: two coordinates)
+            losses[0] = losses[1] = F.cross_entropy(joint, self._soft_xy_target(target[:, 0], target[:, 1]))
         loss = torch.stack(losses).mean()
         with torch.no_grad():
-            correct = torch.stack([lg.argmax(1) == target[:, i] for i, lg in enumerate(logits)], dim=1)
+            decided = self._argmax(logits, joint)
+            correct = decided == target
         info = {f"loss_{n}": float(v.detach()) for n, v in zip(ACTION_NAMES, losses, strict=True)}
         info |= {f"acc_{n}": float(c) for n, c in zip(ACTION_NAMES, correct.float().mean(0), strict=True)}
         info["acc_all"] = float(correct.all(1).float().mean())
         return loss, info
+
+    def _joint_xy(self, out: ErraFineOutput) -> Tensor | None:
+        """The joint x/y logits when the network has them and ``joint_xy`` is on, else None."""
+        return out.xy_logits if self.config.joint_xy and out.xy_logits is not None else None
+
+    def _soft_xy_target(self, tx: Tensor, ty: Tensor) -> Tensor:
+        """Joint-map targets: the cell index, or with ``bc_label_sigma_bins`` a 2-D Gaussian over cells."""
+        nx, ny = self.config.action_nvec[:2]
+        if self.config.bc_label_sigma_bins <= 0:
+            return tx * ny + ty
+        wx, wy = self._soft_target(0, tx, nx), self._soft_target(1, ty, ny)  # (B, nx), (B, ny), each sums to 1
+        return (wx[:, :, None] * wy[:, None, :]).flatten(1)
+
+    def _argmax(self, logits: tuple[Tensor, ...], joint: Tensor | None) -> Tensor:
+        cols = [lg.argmax(dim=1) for lg in logits]
+        if joint is not None:
+            cell = joint.argmax(dim=1)
+            ny = self.config.action_nvec[1]
+            cols[0], cols[1] = cell // ny, cell % ny
+        return torch.stack(cols, dim=1)
 
     def _soft_target(self, coord: int, target: Tensor, n: int) -> Tensor:
         """Hard class ids, or (B, n) Gaussian-smoothed probabilities for x, y (linear) and yaw (circular)."""
@@ -283,11 +310,15 @@ class ErraFinePolicy(PreTrainedPolicy):
         return action.long()
 
     def _decide(self, depth: Tensor, ids: Tensor, tactile: Tensor, deterministic: bool) -> Tensor:
-        logits = self.model.split_logits(self.model(depth, ids, tactile).logits)
+        out = self.model(depth, ids, tactile)
+        logits, joint = self.model.split_logits(out.logits), self._joint_xy(out)
         if deterministic:
-            cols = [lg.argmax(dim=1) for lg in logits]
-        else:
-            cols = [torch.distributions.Categorical(logits=lg).sample() for lg in logits]
+            return self._argmax(logits, joint)
+        cols = [torch.distributions.Categorical(logits=lg).sample() for lg in logits]
+        if joint is not None:
+            cell = torch.distributions.Categorical(logits=joint).sample()
+            ny = self.config.action_nvec[1]
+            cols[0], cols[1] = cell // ny, cell % ny
         return torch.stack(cols, dim=1)
 
     @torch.no_grad()
@@ -307,7 +338,8 @@ class ErraFinePolicy(PreTrainedPolicy):
             depth: (B, H, W) float32 metres (numpy or torch); (B, 1, H, W) is accepted too.
             action_language: B action-language steps (a single ``str`` for B = 1).
             tactile: (B,) 0/1.
-            deterministic: argmax per coordinate (True) or a sample from the policy.
+            deterministic: argmax per coordinate (the joint x/y map's argmax cell with ``joint_xy``) or a
+                sample from the policy.
 
         Returns:
             (B, 5) int64 bins (x, y, z, yaw, close), valid for ``ErraSkill-v0``'s action space.
