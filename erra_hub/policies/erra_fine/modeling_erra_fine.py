@@ -274,7 +274,8 @@ class ErraFinePolicy(PreTrainedPolicy):
         nx, ny = self.config.action_nvec[:2]
         if self.config.bc_label_sigma_bins <= 0:
             return tx * ny + ty
-        wx, wy = self._soft_target(0, tx, nx), self._soft_target(1, ty, ny)  # (B, nx), (B, ny), each sums to 1
+        # (B, nx) and (B, ny), each row sums to 1
+        wx, wy = self._soft_target(0, tx, nx), self._soft_target(1, ty, ny)
         return (wx[:, :, None] * wy[:, None, :]).flatten(1)
 
     def _argmax(self, logits: tuple[Tensor, ...], joint: Tensor | None) -> Tensor:
