@@ -155,6 +155,7 @@ def run_trial(task_id: str, seed: int) -> dict:
         "plan_success": plan_r.plan_correct,
         "task_success": task_r.success,
         "plan_steps": plan_r.steps,
+        "plan_oracle_steps": plan_r.oracle_steps,  # where plan_steps ends wrong, the step it should have been
         "steps": task_r.steps,
         "oracle_steps": task_r.oracle_steps,
         "decisions": len(task_r.steps),
