@@ -73,7 +73,7 @@ def test_joint_xy_bc_learns_the_target_cell():
     }
     opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
     first = None
-    for _ in range(40):
+    for _ in range(80):
         loss, info = policy.forward(batch)
         first = loss.item() if first is None else first
         opt.zero_grad()

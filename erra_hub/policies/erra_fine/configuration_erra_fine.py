@@ -74,6 +74,10 @@ class ErraFineConfig(PreTrainedConfig):
     # sees them (with several valid targets, e.g. two trash objects, argmax marginals can mix the x of one
     # with the y of the other and grasp empty table).
     joint_xy: bool = True
+    # heightmap encoder only: extra 3x3 convolutions on the 2 cm bin grid, one per dilation, with residual
+    # connections. They widen each bin's view from about +-5 cm to about +-(5 + 2 * sum) cm: a cut puts the
+    # hand a blade length (~12 cm) away from the object, which a bin must see to fire. () = none.
+    heightmap_context_dilations: tuple[int, ...] = (2, 4)
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -112,6 +116,11 @@ class ErraFineConfig(PreTrainedConfig):
         if any(d > s for d, s in zip(self.depth_size, self.input_depth_shape, strict=True)):
             raise ValueError(
                 f"depth_size {self.depth_size} must not exceed input_depth_shape {self.input_depth_shape}"
+            )
+        self.heightmap_context_dilations = tuple(int(d) for d in self.heightmap_context_dilations)
+        if any(d < 1 for d in self.heightmap_context_dilations):
+            raise ValueError(
+                f"heightmap_context_dilations must be >= 1, got {self.heightmap_context_dilations}"
             )
         if self.encoder not in ("image", "heightmap"):
             raise ValueError(f"encoder must be 'image' or 'heightmap', got {self.encoder!r}")

@@ -81,6 +81,10 @@ class ErraFineHeightmapNetwork(nn.Module):
             nn.Conv2d(ch, ch, 3, padding=1),
             nn.ReLU(),
         )
+        self.context = nn.ModuleList(  # residual, dilated: a wider view at the same 2 cm resolution
+            nn.Sequential(nn.Conv2d(ch, ch, 3, padding=d, dilation=d), nn.ReLU())
+            for d in config.heightmap_context_dilations
+        )
         self.xy_logits = nn.Conv2d(ch, 1, 1)
         n_map = X_BINS * Y_BINS
         self.trunk = nn.Sequential(nn.Linear(ch + config.g_hidden_dim, config.hidden_dim), nn.ReLU())
@@ -104,6 +108,8 @@ class ErraFineHeightmapNetwork(nn.Module):
         f = self.conv1(torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1))
         gamma, beta = self.film(g).chunk(2, dim=1)
         f = self.conv2(f * (1 + gamma[..., None, None]) + beta[..., None, None])  # (B, ch, X_BINS, Y_BINS)
+        for block in self.context:
+            f = f + block(f)
         xy = self.xy_logits(f)[:, 0]  # (B, X_BINS, Y_BINS)
         attn = torch.softmax(xy.flatten(1), dim=1).view_as(xy)
         pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
