@@ -238,9 +238,10 @@ def test_bad_config_values(tmp_path):
     train  # noqa: B018  (the public entry point exists)
 
 
-def test_real_skill_env_plugs_in():
+@pytest.mark.parametrize("encoder", ["image", "heightmap"])
+def test_real_skill_env_plugs_in(encoder):
     """ErraSkill-v0's spaces match the heads and the wrappers; one policy-driven primitive runs."""
-    cfg = ErraFineConfig(device="cpu", **TINY)
+    cfg = ErraFineConfig(device="cpu", encoder=encoder, **TINY)
     env = gym.make("erra_hub/ErraSkill-v0")
     assert tuple(env.action_space.nvec) == cfg.action_nvec
     env.close()

@@ -32,6 +32,10 @@ class _SpatialActionHead(nn.Module):
         self.n_map = n_map
         self.rest = nn.Linear(hidden, n_rest)
 
+    @property
+    def out_features(self) -> int:  # as a Linear head: what SB3's policy checks
+        return X_BINS + Y_BINS + self.rest.out_features
+
     def forward(self, latent: Tensor) -> Tensor:
         xy = latent[:, : self.n_map].view(-1, X_BINS, Y_BINS)
         lx, ly = torch.logsumexp(xy, dim=2), torch.logsumexp(xy, dim=1)
