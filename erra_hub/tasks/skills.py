@@ -55,14 +55,16 @@ def _named(world: World, name: str) -> str | None:
     return _closest_to_robot(world, on_table or keys)
 
 
+# Indefinite grasps ("Grasp an object", "Grasp a round object"): any object of this role on the table will do.
+_INDEFINITE_ROLE = {Skill.GRASP_OBJECT: TRASH, Skill.GRASP_ROUND: ROUND}
+
+
 def resolve_target(world: World, step: Step) -> str | None:
     """The object a step refers to, in the current state (None if there is none)."""
     held = world.held_key()
     s = step.skill
-    if s == Skill.GRASP_OBJECT:
-        return _closest_to_robot(world, _on_table(world, TRASH))
-    if s == Skill.GRASP_ROUND:
-        return _closest_to_robot(world, _on_table(world, ROUND))
+    if s in _INDEFINITE_ROLE:
+        return _closest_to_robot(world, _on_table(world, _INDEFINITE_ROLE[s]))
     if s == Skill.GRASP_NAMED:
         return _named(world, step.obj)
     if s in (Skill.PLACE_BIN, Skill.PLACE_BOX, Skill.PLACE_DRAWER):
@@ -75,7 +77,7 @@ def resolve_target(world: World, step: Step) -> str | None:
 
 def start_skill(world: World, text: str) -> SkillContext:
     step = parse_step(text)
-    role = {Skill.GRASP_OBJECT: TRASH, Skill.GRASP_ROUND: ROUND}.get(step.skill)
+    role = _INDEFINITE_ROLE.get(step.skill)
     alternatives = tuple(sorted(_on_table(world, role))) if role is not None else ()
     return SkillContext(step, resolve_target(world, step), alternatives)
 

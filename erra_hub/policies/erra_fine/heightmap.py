@@ -9,7 +9,7 @@ it, and reads the x and y logits off one spatial map (translation-equivariant: a
 place works everywhere). The other heads (z, yaw, close) and the value read the features at the
 predicted location. With ``joint_xy`` (default) BC trains the map as one distribution over cells and the
 deterministic action is its argmax cell; SB3's PPO sees the map's two marginals. Residual dilated
-convolutions (``heightmap_context_dilations``) let a bin see ~13 cm around it (a cut's hand target is a blade
+convolutions (``heightmap_context_dilations``) let a bin see ~17 cm around it (a cut's hand target is a blade
 length from the object). The action layout (logits of x, y, z, yaw, close side by side) is unchanged, so
 BC, SB3 PPO and inference use it exactly like the default network.
 The projection lives in ``erra_hub.policies.heightmap`` (shared with the planner).

@@ -281,10 +281,13 @@ class ErraFinePolicy(PreTrainedPolicy):
     def _argmax(self, logits: tuple[Tensor, ...], joint: Tensor | None) -> Tensor:
         cols = [lg.argmax(dim=1) for lg in logits]
         if joint is not None:
-            cell = joint.argmax(dim=1)
-            ny = self.config.action_nvec[1]
-            cols[0], cols[1] = cell // ny, cell % ny
+            cols[0], cols[1] = self._cell_to_xy(joint.argmax(dim=1))
         return torch.stack(cols, dim=1)
+
+    def _cell_to_xy(self, cell: Tensor) -> tuple[Tensor, Tensor]:
+        """Joint-map cell index (x-major) -> (x bin, y bin)."""
+        ny = self.config.action_nvec[1]
+        return cell // ny, cell % ny
 
     def _soft_target(self, coord: int, target: Tensor, n: int) -> Tensor:
         """Hard class ids, or (B, n) Gaussian-smoothed probabilities for x, y (linear) and yaw (circular)."""
@@ -317,9 +320,7 @@ class ErraFinePolicy(PreTrainedPolicy):
             return self._argmax(logits, joint)
         cols = [torch.distributions.Categorical(logits=lg).sample() for lg in logits]
         if joint is not None:
-            cell = torch.distributions.Categorical(logits=joint).sample()
-            ny = self.config.action_nvec[1]
-            cols[0], cols[1] = cell // ny, cell % ny
+            cols[0], cols[1] = self._cell_to_xy(torch.distributions.Categorical(logits=joint).sample())
         return torch.stack(cols, dim=1)
 
     @torch.no_grad()
