@@ -126,3 +126,48 @@ def test_an_indefinite_grasp_succeeds_on_any_object_of_its_kind_but_not_on_other
     named = start_skill(world, "Grasp an object")
     named.alternatives = ()  # a definite grasp of the oracle's target: holding another object fails
     assert not skill_succeeded(world, named)
+
+
+def _workspace_hidden_by_the_hand(world) -> float:
+    """Fraction of the table's object area whose depth the robot (or what it holds) changes."""
+    import pybullet as p
+
+    from erra_hub.viz.camera import CameraModel
+
+    c = world.client
+    seen = world.depth_m()
+    state = p.saveState(physicsClientId=c)
+    away = [body for body in (world.robot.body,)]
+    if world.held_key() is not None:
+        away.append(world.objects[world.held_key()].body)
+    for i, body in enumerate(away):
+        p.resetBasePositionAndOrientation(body, [5.0 + i, 5.0, 0.0], [0, 0, 0, 1], physicsClientId=c)
+    clear = world.depth_m()
+    p.restoreState(stateId=state, physicsClientId=c)
+    p.removeState(state, physicsClientId=c)
+    pts = CameraModel.from_depth_camera(world.camera).backproject(clear)
+    area = (pts[:, 0] > 0.33) & (pts[:, 0] < 0.72) & (np.abs(pts[:, 1]) < 0.30) & (pts[:, 2] < 0.2)
+    changed = np.abs(seen - clear).reshape(-1) > 0.005
+    return float(changed[area].mean())
+
+
+def test_every_skill_ends_parked_so_the_planner_sees_the_whole_workspace(world):
+    from erra_hub.tasks.skills import PARK_XY_M
+
+    ep = Episode(world, "clean_table_cut_object", 5)
+    seen_steps = []
+    for _ in range(12):
+        text = ep.oracle_next_step()
+        if text == DONE:
+            break
+        _, results = run_skill(world, text)
+        seen_steps.append(text)
+        tcp = world.robot.tcp_position()
+        assert np.allclose(tcp[:2], PARK_XY_M, atol=0.01), (text, tcp)
+        assert _workspace_hidden_by_the_hand(world) < 0.002, text
+    assert ep.success() and any(s.startswith("Cut") for s in seen_steps)
+    # Mid-skill (blade down in the fruit) the hand does hide part of it: the check can fail.
+    ep = Episode(world, "grasp_on_table", 5)
+    ctx_text = ep.oracle_next_step()
+    run_skill(world, ctx_text, max_primitives=1)
+    assert _workspace_hidden_by_the_hand(world) > 0.01
