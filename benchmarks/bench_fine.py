@@ -8,7 +8,9 @@
    once by the policy (``act``, deterministic); grouped by action-language template.
 2. Throughput: env-steps/s of the training stack (``SubprocVecEnv`` + ``VecErraFineObservation``)
    driven by the policy with 1 and 2 worker processes in the same run, and the share of a vector
-   step spent in the policy's forward pass.
+   step spent in the policy's forward pass; both with ``continue_task`` (what ``erra-train-fine``
+   uses: a reset after a successful skill goes on in the same scene) and without (every reset builds
+   a scene and runs a scripted prefix).
 3. ``act`` latency on CPU (batch 1, one thread): p50 / p90.
 
 Writes ``<out>/bench_fine.json`` and ``<out>/bench_fine.md``. Without ``--policy`` only the oracle
@@ -131,6 +133,7 @@ def throughput(policy: ErraFinePolicy, workers: int, steps: int, env_kwargs: dic
     venv.close()
     return {
         "workers": workers,
+        "continue_task": bool(env_kwargs.get("continue_task", False)),
         "env_steps": n,
         "wall_s": wall,
         "env_steps_per_s": n / wall,
@@ -170,10 +173,17 @@ def markdown(report: dict) -> str:
         if pol_rates:
             lines += ["", f"Mean policy success over skills: {np.mean(pol_rates):.3f}"]
     if "throughput" in report:
-        lines += ["", "| workers | env-steps/s | policy share of step time |", "|---|---|---|"]
+        lines += [
+            "",
+            "| continue_task | workers | env-steps/s | policy share of step time |",
+            "|---|---|---|---|",
+        ]
         for t in report["throughput"]["runs"]:
-            lines.append(f"| {t['workers']} | {t['env_steps_per_s']:.1f} | {t['policy_share']:.1%} |")
-        lines.append(f"\nSpeed-up 2 vs 1 workers: {report['throughput']['speedup']:.2f}x")
+            lines.append(
+                f"| {t['continue_task']} | {t['workers']} | {t['env_steps_per_s']:.1f} | {t['policy_share']:.1%} |"
+            )
+        for mode, speedup in report["throughput"]["speedup"].items():
+            lines.append(f"\nSpeed-up 2 vs 1 workers, continue_task={mode}: {speedup:.2f}x")
     if "latency" in report:
         lat = report["latency"]
         lines.append(
@@ -198,11 +208,13 @@ def main(argv: list[str] | None = None) -> int:
     report: dict = {"policy": args.policy}
     report["latency"] = act_latency(policy)
     if not args.skip_throughput:
-        runs = [throughput(policy, w, args.throughput_steps, args.env_kwargs) for w in (1, 2)]
-        report["throughput"] = {
-            "runs": runs,
-            "speedup": runs[1]["env_steps_per_s"] / runs[0]["env_steps_per_s"],
-        }
+        runs, speedup = [], {}
+        for cont in (True, False):
+            kwargs = {**args.env_kwargs, "continue_task": cont}
+            pair = [throughput(policy, w, args.throughput_steps, kwargs) for w in (1, 2)]
+            speedup[str(cont)] = pair[1]["env_steps_per_s"] / pair[0]["env_steps_per_s"]
+            runs += pair
+        report["throughput"] = {"runs": runs, "speedup": speedup}
     if not args.skip_success:
         report["success"] = per_skill_success(
             policy if args.policy else None, args.episodes_per_skill, args.max_seeds, args.env_kwargs

@@ -43,14 +43,29 @@ class ErraSkillEnv(ErraEnvBase):
     After the skill's fixed number of primitives (``SKILL_LENGTH``), or when the physics breaks.
 
     ``info["oracle_action"]`` holds the scripted skill's bins for the next primitive (for imitation).
+
+    Args:
+        tasks: the tasks whose steps are drawn ("all", a family, or a list).
+        continue_task: after a skill that succeeded, the next ``reset`` goes on in the same scene with
+            the oracle's next step of the task instead of building a new one (the seed given to that
+            reset is then not used; ``info["continued"]`` says so). The scene is rebuilt from the seed
+            when the task is done, the skill failed or the physics broke. The skills start from the
+            same state distribution either way (what successful skills reach), but a reset costs no
+            scene build and no scripted prefix: that is most of an episode's time. ``erra-train-fine``
+            turns it on; it is off by default, so ``reset(seed=s)`` alone fixes an episode.
     """
 
-    def __init__(self, tasks: str | list[str] = "all", render_mode: str | None = None):
+    def __init__(
+        self, tasks: str | list[str] = "all", render_mode: str | None = None, continue_task: bool = False
+    ):
         super().__init__(render_mode)
         self.task_ids = resolve_task_ids(tasks)
         self.observation_space = erra_observation_space(OBS_ACTION_LANGUAGE)
         self.ctx: SkillContext | None = None
         self.k = 0
+        self.continue_task = bool(continue_task)
+        self._continued = False
+        self._can_continue = False
 
     def _obs(self) -> dict:
         o = self.episode.observe()
@@ -72,11 +87,25 @@ class ErraSkillEnv(ErraEnvBase):
             "primitive": self.k,
             "oracle_action": None if nxt is None else nxt.copy(),
             "failure_reason": self.episode.failure,
+            "continued": self._continued,
         }
+
+    def _continue(self) -> bool:
+        """Starts the oracle's next step in the current scene (``continue_task``); False if the task is done."""
+        nxt = self.episode.oracle_next_step()
+        if nxt == DONE:
+            return False
+        self.ctx = start_skill(self.world, nxt)
+        self.k = 0
+        return True
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
+        can_continue, self._can_continue = self._can_continue, False
+        self._continued = self.continue_task and can_continue and not options and self._continue()
+        if self._continued:
+            return self._obs(), self._info(False)
         task_id, ep_seed = self._draw_task_and_seed(seed, options)
         self.episode = ep = Episode(self.world, task_id, ep_seed)
         plan = ep.oracle_plan()
@@ -119,5 +148,6 @@ class ErraSkillEnv(ErraEnvBase):
         success = (not broken) and done and skill_succeeded(self.world, self.ctx)
         if success:
             reward += 1.0
+        self._can_continue = success
         obs = self._obs()
         return obs, reward, done, False, self._info(success)

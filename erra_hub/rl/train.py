@@ -79,6 +79,9 @@ class FinePPOConfig:
     envs: int = 32
     env_id: str = "erra_hub/ErraSkill-v0"
     env_kwargs: dict[str, Any] = field(default_factory=dict)  # passed to gym.make (JSON on the CLI)
+    # ErraSkill-v0: after a successful skill the next episode goes on in the same scene (no rebuild, no
+    # scripted prefix; see ErraSkillEnv). Ignored for other env ids.
+    continue_task: bool = True
     vec_env: str = "subproc"  # "subproc" (one process per env) or "dummy" (in-process, for tests)
     seed: int = 0
     # Budget and optimiser
@@ -330,6 +333,13 @@ class FinePPORun:
             ErraFineConfig(device=cfg.device, use_tactile=cfg.use_tactile, **cfg.policy)
         ).train()
 
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        cfg = self.cfg
+        if cfg.env_id.endswith("ErraSkill-v0"):
+            return {"continue_task": cfg.continue_task, **cfg.env_kwargs}
+        return dict(cfg.env_kwargs)
+
     def _make_venv(self) -> VecEnv:
         cfg = self.cfg
         # Training episodes only (even seeds). The stream starts at train index (seed + 1) * 10^6 so that
@@ -338,7 +348,7 @@ class FinePPORun:
         first = (cfg.seed + 1) * 1_000_000
         thunks = [
             make_skill_env(
-                cfg.env_id, cfg.env_kwargs, split="train", rank=i, n_workers=cfg.envs, first_index=first
+                cfg.env_id, self.env_kwargs, split="train", rank=i, n_workers=cfg.envs, first_index=first
             )
             for i in range(cfg.envs)
         ]

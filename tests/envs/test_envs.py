@@ -116,3 +116,39 @@ def test_async_vector_env():
         assert r.shape == (2,) and obs[OBS_TACTILE].shape == (2, 1)
     finally:
         venv.close()
+
+
+def _run_skill_episode(env, info, action=None):
+    done = False
+    while not done:
+        _, _, term, trunc, info = env.step(info["oracle_action"] if action is None else action)
+        done = term or trunc
+    return info
+
+
+def test_skill_env_continue_task_goes_on_in_the_same_scene_after_a_success():
+    env = gym.make("erra_hub/ErraSkill-v0", tasks="clean_table", continue_task=True)
+    try:
+        obs, info = env.reset(seed=4, options={"step_index": 0})
+        assert not info["continued"] and obs[OBS_ACTION_LANGUAGE] == "Grasp an object"
+        info = _run_skill_episode(env, info)
+        assert info["is_success"]
+        obs, info = env.reset(seed=10**6)  # the seed is not used: the scene goes on
+        assert info["continued"] and info["seed"] == 4
+        assert obs[OBS_ACTION_LANGUAGE] == "Place the object into the bin"
+        # A failed skill ends the scene: the next reset builds the one its seed names.
+        info = _run_skill_episode(env, info, np.array([0, 0, 7, 0, 1]))
+        assert not info["is_success"]
+        _, info = env.reset(seed=6)
+        assert not info["continued"] and info["seed"] == 6
+    finally:
+        env.close()
+    # Off by default: every reset(seed=s) is the episode s names.
+    env = gym.make("erra_hub/ErraSkill-v0", tasks="clean_table")
+    try:
+        _, info = env.reset(seed=4, options={"step_index": 0})
+        info = _run_skill_episode(env, info)
+        _, info = env.reset(seed=8)
+        assert info["is_success"] is False and not info["continued"] and info["seed"] == 8
+    finally:
+        env.close()
