@@ -22,7 +22,6 @@ HUMAN_ADD_ROLE = {
     "pick_all_round": ROUND,
 }
 _PLACE = (Skill.PLACE_BIN, Skill.PLACE_BOX, Skill.PLACE_DRAWER)
-_GRASP = (Skill.GRASP_OBJECT, Skill.GRASP_NAMED, Skill.GRASP_ROUND)
 
 
 class Perturbation:
@@ -40,14 +39,7 @@ class Perturbation:
 
 
 class Slip(Perturbation):
-    """With probability ``p`` per transport, the held object is released halfway to its destination.
-
-    "Halfway" is the midpoint between the spot the object was picked up from and where the place step
-    would put it: the hand carries it there at the travel height and opens. (Every skill ends with the
-    hand parked next to the robot's base, so the midpoint of the hand's own last leg would always lie
-    between the park pose and the fixture, right in front of it; the pick-up spot keeps the drops spread
-    over the table as a slip during a direct transport would.)
-    """
+    """With probability ``p`` per transport, the held object is released halfway to its destination."""
 
     def __init__(self, seed: int, p: float = 0.2, max_slips: int | None = None):
         super().__init__(seed)
@@ -55,14 +47,9 @@ class Slip(Perturbation):
             raise ValueError(f"slip probability must be in [0, 1], got {p}")
         self.p = p
         self.max_slips = max_slips
-        self._picked_at: dict[str, np.ndarray] = {}
 
     def before_step(self, episode: Episode, step: Step) -> None:
         world = episode.world
-        if step.skill in _GRASP:
-            for key in world.objects:  # where each candidate lies now, before one of them is picked up
-                self._picked_at[key] = world.position(key)[:2].copy()
-            return
         held = world.held_key()
         if step.skill not in _PLACE or held is None or self.rng.random() >= self.p:
             return
@@ -70,9 +57,8 @@ class Slip(Perturbation):
             return
         target = action_to_pose(oracle_action(world, start_skill(world, step.text), 0))
         tcp = world.robot.tcp_position()
-        start = self._picked_at.get(held, tcp[:2])
         travel = max(Z_LEVELS[-1], float(tcp[2]))
-        mid = np.array([(start[0] + target.x_m) / 2, (start[1] + target.y_m) / 2, travel])
+        mid = np.array([(tcp[0] + target.x_m) / 2, (tcp[1] + target.y_m) / 2, travel])
         world.robot.move_linear(np.array([tcp[0], tcp[1], travel]), world.robot.tcp_pose().yaw_rad)
         world.robot.move_linear(mid, world.robot.tcp_pose().yaw_rad)
         world.release()

@@ -13,18 +13,7 @@ import numpy as np
 
 from erra_hub.sim.objects import CUTTABLE, HALF, HANDLE, KNIFE, KNIFE_BLADE_LINK, ROUND, TRASH
 from erra_hub.sim.world import World
-from erra_hub.tasks.actions import (
-    TRAVEL_Z_INDEX,
-    X_BINS,
-    X_MIN,
-    X_STEP,
-    Y_BINS,
-    Y_MIN,
-    Y_STEP,
-    YAW_STEP_RAD,
-    Z_LEVELS,
-    pose_to_action,
-)
+from erra_hub.tasks.actions import TRAVEL_Z_INDEX, YAW_STEP_RAD, Z_LEVELS, pose_to_action
 from erra_hub.tasks.language import KNIFE as KNIFE_NAME
 from erra_hub.tasks.language import Skill, Step, parse_step
 
@@ -32,11 +21,6 @@ OPEN_DRAWER_MIN_M = 0.10  # "open": the tray is pulled out at least this far
 CLOSED_DRAWER_MAX_M = 0.012  # "closed"
 HANDLE_Z_M = 0.06
 PUSH_STANDOFF_M = 0.045
-# Where every skill's last primitive leaves the hand: at the travel height over the workspace edge next to the
-# robot's base. From there neither the hand nor what it holds hides any part of the workspace from the depth
-# camera, so the planner's observation after a step shows the whole scene (a hand left hovering over the
-# table hid the very objects whose state decides the next step).
-PARK_XY_M = (X_MIN + 0.10, 0.0)
 
 
 @dataclass
@@ -194,12 +178,13 @@ def _hang_m(world: World, key: str) -> float:
 def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
     """The k-th primitive of the scripted skill, from the current state (None: nothing to do)."""
     s = ctx.step.skill
+    tcp = world.robot.tcp_position()
     yaw_now = world.robot.tcp_pose().yaw_rad
     if s == Skill.DONE:
         return None
     if s in (Skill.GRASP_OBJECT, Skill.GRASP_ROUND, Skill.GRASP_NAMED):
         if ctx.target is None:
-            return _park(yaw_now, False)
+            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
         pos = world.position(ctx.target)
         if world.objects[ctx.target].role == KNIFE:
             yaw = world.yaw(ctx.target)
@@ -208,28 +193,28 @@ def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
         if k == 0:
             z = _grasp_level(world, ctx.target)
             return _with_z(pose_to_action(pos[0], pos[1], 0.0, yaw, True), z)
-        return _park(yaw_now, True)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
     if s in (Skill.PLACE_BIN, Skill.PLACE_BOX, Skill.PLACE_DRAWER):
         if k == 0:
             if s == Skill.PLACE_DRAWER:
                 if world.drawer is None:
-                    return _park(yaw_now, False)
+                    return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
                 lo, hi = world.drawer.tray_inner_bounds(world.client)
                 center = (lo + hi) / 2
                 rim = lo[2] + 0.06
             else:
                 fx = world.fixtures.get("bin" if s == Skill.PLACE_BIN else "box")
                 if fx is None:
-                    return _park(yaw_now, False)
+                    return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
                 center = _free_spot(world, fx)
                 rim = fx.center_m[2] + 2 * fx.inner_half_m[2]
             hang = _hang_m(world, ctx.target) if ctx.target is not None else 0.05
             z = _level_at_least(rim + 0.012 + hang)
             return _with_z(pose_to_action(center[0], center[1], 0.0, yaw_now, False), z)
-        return _park(yaw_now, False)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
     if s == Skill.OPEN_DRAWER:
         if world.drawer is None:
-            return _park(yaw_now, False)
+            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
         hx, hy = world.drawer.handle_xy(world.client)
         z = _level_at_most(HANDLE_Z_M)
         if k == 0:
@@ -237,10 +222,10 @@ def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
         if k == 1:
             closed_x = world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2
             return _with_z(pose_to_action(closed_x - 0.145, hy, 0.0, 0.0, False), z)
-        return _park(0.0, False)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], 0.0, False)
     if s == Skill.CLOSE_DRAWER:
         if world.drawer is None:
-            return _park(yaw_now, False)
+            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
         hx, hy = world.drawer.handle_xy(world.client)
         z = _level_at_most(HANDLE_Z_M)
         if k == 0:
@@ -248,18 +233,13 @@ def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
         if k == 1:
             closed_x = world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2
             return _with_z(pose_to_action(closed_x - PUSH_STANDOFF_M + 0.02, hy, 0.0, 0.0, True), z)
-        return _park(0.0, True)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], 0.0, True)
     if s == Skill.CUT:
         held = world.held_key()
         if k == 0 and ctx.target is not None and held is not None and world.objects[held].role == KNIFE:
             return _cut_action(world, held, ctx.target)
-        return _park(yaw_now, True)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
     raise AssertionError(s)
-
-
-def _park(yaw_rad: float, close: bool) -> np.ndarray:
-    """The retreat that ends a skill: straight up to the travel height, then over to ``PARK_XY_M``."""
-    return pose_to_action(PARK_XY_M[0], PARK_XY_M[1], Z_LEVELS[-1], yaw_rad, close)
 
 
 def _free_spot(world: World, fx) -> np.ndarray:
@@ -275,12 +255,6 @@ def _free_spot(world: World, fx) -> np.ndarray:
 
     best = min(range(len(spots)), key=lambda i: (round(load(spots[i]), 3), i))
     return np.array([*spots[best], fx.center_m[2]])
-
-
-def _reachable(xy: np.ndarray) -> bool:
-    """Whether the action grid's x/y bins reach ``xy`` (to within half a bin)."""
-    lo_x, lo_y = X_MIN - X_STEP / 2, Y_MIN - Y_STEP / 2
-    return bool(lo_x <= xy[0] <= lo_x + X_STEP * X_BINS and lo_y <= xy[1] <= lo_y + Y_STEP * Y_BINS)
 
 
 def _with_z(action: np.ndarray, z_index: int) -> np.ndarray:
@@ -302,7 +276,7 @@ def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
     knife_dir = world.yaw(knife)
     obj = world.objects[target]
     if obj.role == HALF:
-        return _park(yaw_now, True)
+        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
     # Blade plane across the object's long axis: knife direction = object yaw + 90 deg (mod 180);
     # a round object can be cut in any direction: take the one that keeps the hand clearest of fixtures.
     if obj.name in ("banana", "eggplant"):
@@ -317,8 +291,6 @@ def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
         rot_offset = np.array([c * offset[0] - s_ * offset[1], s_ * offset[0] + c * offset[1]])
         goal = world.position(target)[:2] - rot_offset
         score = min(_hand_clearance(world, goal, yaw_bin * YAW_STEP_RAD), 0.08)
-        if not _reachable(goal):  # a goal off the action grid would be clipped and the blade would miss
-            score -= 1.0
         if best is None or score > best[0] + 1e-9:
             best = (score, goal, yaw_bin)
     _, goal, yaw_bin = best
