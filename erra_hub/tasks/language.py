@@ -59,15 +59,15 @@ SLOT_VALUES: dict[Skill, tuple[str, ...]] = {
 
 # Number of motion primitives the scripted skill uses (and the learned fine policy is given) per step.
 SKILL_LENGTH: dict[Skill, int] = {
-    Skill.GRASP_OBJECT: 2,  # descend + close, lift and park
+    Skill.GRASP_OBJECT: 2,  # descend + close, lift
     Skill.GRASP_NAMED: 2,
     Skill.GRASP_ROUND: 2,
-    Skill.PLACE_BIN: 2,  # descend + open, lift and park
+    Skill.PLACE_BIN: 2,  # descend + open, lift
     Skill.PLACE_BOX: 2,
     Skill.PLACE_DRAWER: 2,
-    Skill.OPEN_DRAWER: 3,  # grip handle, slide back + release, lift and park
-    Skill.CLOSE_DRAWER: 3,  # descend in front of handle, slide forward, lift and park
-    Skill.CUT: 2,  # blade down through the object, lift and park
+    Skill.OPEN_DRAWER: 3,  # grip handle, slide back + release, lift
+    Skill.CLOSE_DRAWER: 3,  # descend in front of handle, slide forward, lift
+    Skill.CUT: 2,  # blade down through the object, lift
     Skill.DONE: 0,
 }
 
