@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import re
 import time
 from collections import deque
@@ -44,13 +45,14 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
 from tqdm import tqdm
 
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 from erra_hub.policies.erra_fine.processor_erra_fine import make_erra_fine_pre_post_processors
 from erra_hub.rl.sb3_policy import ErraFineActorCriticPolicy
+from erra_hub.rl.vec_env import GroupedSubprocVecEnv
 from erra_hub.rl.vec_obs import VecErraFineObservation
 from erra_hub.rl.wrappers import INFO_ACTION_LANGUAGE, make_skill_env
 
@@ -66,6 +68,7 @@ RESUME_MUTABLE = (
     "log_interval",
     "resume",
     "vec_env",
+    "workers",
     "torch_threads",
 )
 
@@ -82,7 +85,10 @@ class FinePPOConfig:
     # ErraSkill-v0: after a successful skill the next episode goes on in the same scene (no rebuild, no
     # scripted prefix; see ErraSkillEnv). Ignored for other env ids.
     continue_task: bool = True
-    vec_env: str = "subproc"  # "subproc" (one process per env) or "dummy" (in-process, for tests)
+    vec_env: str = "subproc"  # "subproc" (worker processes) or "dummy" (in-process, for tests)
+    # Worker processes for "subproc"; the envs are split among them (GroupedSubprocVecEnv). 0: one per CPU
+    # core, at most one per env. 32 envs on 2 cores: 2 processes of 16 envs, not 32 processes.
+    workers: int = 0
     seed: int = 0
     # Budget and optimiser
     total_steps: int = 1_000_000  # environment steps (primitives), summed over envs
@@ -128,6 +134,8 @@ class FinePPOConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.lr <= 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 0 (0: one per CPU core), got {self.workers}")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"vec_env must be 'subproc' or 'dummy', got {self.vec_env!r}")
         if self.value_warmup_steps < 0:
@@ -334,6 +342,10 @@ class FinePPORun:
         ).train()
 
     @property
+    def n_workers(self) -> int:
+        return min(self.cfg.envs, self.cfg.workers or os.cpu_count() or 1)
+
+    @property
     def env_kwargs(self) -> dict[str, Any]:
         cfg = self.cfg
         if cfg.env_id.endswith("ErraSkill-v0"):
@@ -352,7 +364,10 @@ class FinePPORun:
             )
             for i in range(cfg.envs)
         ]
-        venv = SubprocVecEnv(thunks) if cfg.vec_env == "subproc" else DummyVecEnv(thunks)
+        if cfg.vec_env == "subproc":
+            venv = GroupedSubprocVecEnv(thunks, n_workers=self.n_workers)
+        else:
+            venv = DummyVecEnv(thunks)
         return VecErraFineObservation(VecMonitor(venv), self.policy.config)
 
     def _load_training_state(self, ckpt: Path) -> None:

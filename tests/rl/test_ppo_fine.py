@@ -221,7 +221,7 @@ def test_cli_with_subprocess_workers(tmp_path, capsys):
 
     out = tmp_path / "cli"
     argv = [
-        "--envs", "2", "--total-steps", "64", "--lr", "1e-4", "--output-dir", str(out), "--env-id", TOY,
+        "--envs", "2", "--workers", "1", "--total-steps", "64", "--lr", "1e-4", "--output-dir", str(out), "--env-id", TOY,
         "--n-steps", "32", "--batch-size", "32", "--n-epochs", "1", "--progress", "false",
         "--policy", json.dumps(TINY), "--use-tactile", "false",
     ]  # fmt: skip
@@ -232,7 +232,8 @@ def test_cli_with_subprocess_workers(tmp_path, capsys):
 
 
 def test_bad_config_values(tmp_path):
-    for kwargs in ({"envs": 0}, {"lr": 0.0}, {"vec_env": "ray"}, {"policy": {"use_tactile": False}}):
+    bad = ({"envs": 0}, {"lr": 0.0}, {"vec_env": "ray"}, {"workers": -1}, {"policy": {"use_tactile": False}})
+    for kwargs in bad:
         with pytest.raises(ValueError):
             ppo_config(tmp_path, **kwargs)
     train  # noqa: B018  (the public entry point exists)
