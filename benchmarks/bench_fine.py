@@ -8,9 +8,9 @@
    once by the policy (``act``, deterministic); grouped by action-language template.
 2. Throughput: env-steps/s of the training stack (``SubprocVecEnv`` + ``VecErraFineObservation``)
    driven by the policy with 1 and 2 worker processes in the same run, and the share of a vector
-   step spent in the policy's forward pass; both with ``continue_task`` (what ``erra-train-fine``
-   uses: a reset after a successful skill goes on in the same scene) and without (every reset builds
-   a scene and runs a scripted prefix).
+   step spent in the policy's forward pass: ``--throughput-envs`` envs split over the processes
+   (``erra-train-fine``'s ``GroupedSubprocVecEnv``), and one env per process (SB3's layout), both with
+   ``continue_task`` as ``erra-train-fine`` sets it.
 3. ``act`` latency on CPU (batch 1, one thread): p50 / p90.
 
 Writes ``<out>/bench_fine.json`` and ``<out>/bench_fine.md``. Without ``--policy`` only the oracle
@@ -101,18 +101,20 @@ def per_skill_success(
     return {"skills": out, "seeds_used": i + 1, "wall_s": time.perf_counter() - t0}
 
 
-def throughput(policy: ErraFinePolicy, workers: int, steps: int, env_kwargs: dict) -> dict:
-    """Env-steps/s of the PPO rollout stack driven by ``policy`` with ``workers`` processes."""
-    from stable_baselines3.common.vec_env import SubprocVecEnv
+def throughput(policy: ErraFinePolicy, workers: int, envs: int, steps: int, env_kwargs: dict) -> dict:
+    """Env-steps/s of the PPO rollout stack driven by ``policy``: ``envs`` envs in ``workers`` processes.
 
+    ``erra-train-fine``'s vector env (``GroupedSubprocVecEnv``); with ``envs == workers`` it is SB3's
+    ``SubprocVecEnv`` layout (one env per process).
+    """
+    from erra_hub.rl.vec_env import GroupedSubprocVecEnv
     from erra_hub.rl.vec_obs import DEPTH_OBS, TACTILE_OBS, TOKENS_OBS, VecErraFineObservation
     from erra_hub.rl.wrappers import make_skill_env
 
     thunks = [
-        make_skill_env(ENV_ID, env_kwargs, rank=i, n_workers=workers, first_index=10**6)
-        for i in range(workers)
+        make_skill_env(ENV_ID, env_kwargs, rank=i, n_workers=envs, first_index=10**6) for i in range(envs)
     ]
-    venv = VecErraFineObservation(SubprocVecEnv(thunks), policy.config)
+    venv = VecErraFineObservation(GroupedSubprocVecEnv(thunks, n_workers=workers), policy.config)
     obs = venv.reset()
     net = policy.model
     t_policy, n = 0.0, 0
@@ -128,11 +130,12 @@ def throughput(policy: ErraFinePolicy, workers: int, steps: int, env_kwargs: dic
             actions = torch.stack([lg.argmax(1) for lg in net.split_logits(out.logits)], 1).numpy()
         t_policy += time.perf_counter() - tp
         obs, _, _, _ = venv.step(actions)
-        n += workers
+        n += envs
     wall = time.perf_counter() - t0
     venv.close()
     return {
         "workers": workers,
+        "envs": envs,
         "continue_task": bool(env_kwargs.get("continue_task", False)),
         "env_steps": n,
         "wall_s": wall,
@@ -175,15 +178,15 @@ def markdown(report: dict) -> str:
     if "throughput" in report:
         lines += [
             "",
-            "| continue_task | workers | env-steps/s | policy share of step time |",
+            "| envs | worker processes | env-steps/s | policy share of step time |",
             "|---|---|---|---|",
         ]
         for t in report["throughput"]["runs"]:
             lines.append(
-                f"| {t['continue_task']} | {t['workers']} | {t['env_steps_per_s']:.1f} | {t['policy_share']:.1%} |"
+                f"| {t['envs']} | {t['workers']} | {t['env_steps_per_s']:.1f} | {t['policy_share']:.1%} |"
             )
-        for mode, speedup in report["throughput"]["speedup"].items():
-            lines.append(f"\nSpeed-up 2 vs 1 workers, continue_task={mode}: {speedup:.2f}x")
+        for label, speedup in report["throughput"]["speedup"].items():
+            lines.append(f"\nSpeed-up 2 vs 1 worker processes, {label}: {speedup:.2f}x")
     if "latency" in report:
         lat = report["latency"]
         lines.append(
@@ -197,7 +200,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", default=None, help="erra_fine checkpoint (pretrained_model dir or repo id)")
     ap.add_argument("--episodes-per-skill", type=int, default=20)
     ap.add_argument("--max-seeds", type=int, default=2000)
-    ap.add_argument("--throughput-steps", type=int, default=120, help="env steps per worker count")
+    ap.add_argument("--throughput-steps", type=int, default=640, help="env steps per measurement")
+    ap.add_argument(
+        "--throughput-envs", type=int, default=32, help="envs split over 1 and 2 worker processes (paper: 32)"
+    )
     ap.add_argument("--skip-success", action="store_true")
     ap.add_argument("--skip-throughput", action="store_true")
     ap.add_argument("--env-kwargs", type=json.loads, default={})
@@ -209,10 +215,11 @@ def main(argv: list[str] | None = None) -> int:
     report["latency"] = act_latency(policy)
     if not args.skip_throughput:
         runs, speedup = [], {}
-        for cont in (True, False):
-            kwargs = {**args.env_kwargs, "continue_task": cont}
-            pair = [throughput(policy, w, args.throughput_steps, kwargs) for w in (1, 2)]
-            speedup[str(cont)] = pair[1]["env_steps_per_s"] / pair[0]["env_steps_per_s"]
+        kwargs = {**args.env_kwargs, "continue_task": True}  # as erra-train-fine
+        for envs in (args.throughput_envs, None):  # n envs in 1 and 2 processes; one env per process
+            pair = [throughput(policy, w, envs or w, args.throughput_steps, kwargs) for w in (1, 2)]
+            label = f"{envs} envs" if envs else "1 env per process"
+            speedup[label] = pair[1]["env_steps_per_s"] / pair[0]["env_steps_per_s"]
             runs += pair
         report["throughput"] = {"runs": runs, "speedup": speedup}
     if not args.skip_success:
