@@ -38,7 +38,7 @@ push:
   datasets: true
 evaluate:
   agent: erra
-  trials_per_task: 10
+  trials_per_task: 20
   tasks: all
   split: seen
   workers: 2
