@@ -12,6 +12,7 @@ default) they run side by side, one process per core, each with one BLAS thread.
 
 from __future__ import annotations
 
+import filecmp
 import hashlib
 import json
 import os
@@ -187,7 +188,28 @@ class RecipeRunner:
 
     def is_done(self, stage: str) -> bool:
         m = self._marker(stage)
-        return m.exists() and json.loads(m.read_text()).get("digest") == self._digest(stage)
+        done = m.exists() and json.loads(m.read_text()).get("digest") == self._digest(stage)
+        if done and stage == "push":
+            # Another run may have published other models under the same repo ids since: then push again,
+            # or a later evaluate (which loads the models by repo id) would score those.
+            done = self.hub_serves_recipe_models()
+        return done
+
+    def hub_serves_recipe_models(self) -> bool:
+        """Whether the local hub's ``refs/main`` of both model repos holds this recipe's weights."""
+        from erra_hub.hub.push import repo_cache_dir
+
+        p = self.r.push
+        for model, repo in ((self.coarse_model(), p.coarse_repo_id), (self.fine_model(), p.fine_repo_id)):
+            repo_dir = repo_cache_dir(repo, "model")
+            ref = repo_dir / "refs" / "main"
+            if not ref.exists():
+                return False
+            served = repo_dir / "snapshots" / ref.read_text().strip() / "model.safetensors"
+            ours = model / "model.safetensors"
+            if not (served.exists() and ours.exists() and filecmp.cmp(served, ours, shallow=False)):
+                return False
+        return True
 
     def _mark(self, stage: str, seconds: float, started: float) -> None:
         m = self._marker(stage)

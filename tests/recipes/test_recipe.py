@@ -112,6 +112,19 @@ def test_micro_recipe_end_to_end_offline(tmp_path, monkeypatch):
     total = report["families"]["total"]
     assert f"{100 * total['task_success']:.1f}%" in text
 
+    # Another run publishes other weights under the recipe's model id: the push stage is no longer done, and
+    # running it again puts the recipe's own models back before anything loads them by repo id.
+    from erra_hub.hub.push import push_local
+
+    assert runner.is_done("push")
+    push_local(runner.fine_model(), "lab/erra-coarse")
+    assert not runner.is_done("push")
+    runner.run("push", "push")
+    assert runner.is_done("push")
+    assert ErraCoarsePolicy.from_pretrained("lab/erra-coarse").predict_next_step(
+        ["Open the drawer"], depth, [0]
+    ) == local_c.predict_next_step(["Open the drawer"], depth, [0])
+
     # Resume: every stage is skipped the second time.
     before = (tmp_path / "out" / ".stages" / "generate.done").read_text()
     runner.run("generate", "evaluate")
