@@ -6,7 +6,7 @@
 1. Per-skill success on test seeds (odd, ``erra_hub.seeds``): every test seed's skill episode is run
    twice from the same start state, once by the scripted oracle (``info["oracle_action"]``) and
    once by the policy (``act``, deterministic); grouped by action-language template.
-2. Throughput: env-steps/s of the training stack (``SubprocVecEnv`` + ``VecErraFineObservation``)
+2. Throughput: env-steps/s of the training stack (``GroupedSubprocVecEnv`` + ``VecErraFineObservation``)
    driven by the policy with 1 and 2 worker processes in the same run, and the share of a vector
    step spent in the policy's forward pass: ``--throughput-envs`` envs split over the processes
    (``erra-train-fine``'s ``GroupedSubprocVecEnv``), and one env per process (SB3's layout), both with
