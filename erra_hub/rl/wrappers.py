@@ -1,8 +1,8 @@
 """Worker-side pieces of the PPO pipeline: numpy and gymnasium only (no torch, no lerobot).
 
-SB3 vector envs cannot carry a ``Text`` space, and importing the policy (torch, lerobot) in each of
-each worker process would cost ~0.3 GB, so a worker only turns the action-language
-string into fixed-length UTF-8 codes; the learner process tokenises them with the policy's own
+SB3 vector envs cannot carry a ``Text`` space, and importing the policy (torch, lerobot) in each
+worker process would cost ~0.3 GB, so a worker only turns the action-language string into
+fixed-length UTF-8 codes; the learner process tokenises them with the policy's own
 vocabulary (``erra_hub.rl.vec_obs.VecErraFineObservation``).
 """
 
