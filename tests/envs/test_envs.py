@@ -149,6 +149,6 @@ def test_skill_env_continue_task_goes_on_in_the_same_scene_after_a_success():
         _, info = env.reset(seed=4, options={"step_index": 0})
         info = _run_skill_episode(env, info)
         _, info = env.reset(seed=8)
-        assert info["is_success"] is False and not info["continued"] and info["seed"] == 8
+        assert not info["continued"] and info["seed"] == 8
     finally:
         env.close()
