@@ -135,6 +135,9 @@ def test_tiny_recipe_defaults():
         ({"image_crop": (0.0, 0.0, 1.0)}, "image_crop"),
         ({"augment_shift_px": -1}, "augment_shift_px"),
         ({"tiny_dropout": 1.0}, "tiny_dropout"),
+        ({"tiny_conv_stem": True}, "tiny_conv_stem needs image_encoder='tiny'"),
+        ({"tiny_conv_stem": True, "backbone": "tiny", "image_encoder": "tiny", "tiny_patch_size": 12,
+          "tiny_image_size": 96}, "power of 2"),
     ],
 )
 def test_config_rejects_bad_values(kwargs, match):
@@ -192,6 +195,27 @@ def test_heightmap_input_shows_an_object_as_a_raised_blob():
     mid = x[x.shape[0] * 24 // 48, x.shape[1] * 35 // 66]
     assert torch.isclose(mid, torch.tensor((1.0 - CLIP_MEAN[0]) / CLIP_STD[0]), atol=1e-4)
     assert x[0, 0] < mid
+
+
+def test_conv_stem_keeps_the_token_grid_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    plain = ErraCoarsePolicy(tiny_config())
+    stem = ErraCoarsePolicy(tiny_config(tiny_conv_stem=True))
+    embeddings = stem.image_encoder.vision_model.embeddings
+    assert [type(m).__name__ for m in embeddings.patch_embedding.layers].count("Conv2d") == 5  # log2(16) + 1x1
+    depth = torch.from_numpy(random_depth(3))[:, None]
+    assert stem._image_tokens(depth).shape == plain._image_tokens(depth).shape == (3, 1 + 36, 64)
+    # One training step moves the BatchNorm statistics; the saved policy loads in eval mode with them.
+    frames = [f for ep in make_episodes(4, seed=1) for f in ep]
+    stem.train()
+    stem.forward(batch_of(frames))[0].backward()
+    assert all(p.grad is not None for p in embeddings.patch_embedding.parameters())
+    stem.eval().save_pretrained(tmp_path)
+    loaded = ErraCoarsePolicy.from_pretrained(tmp_path)
+    assert loaded.config.tiny_conv_stem and not loaded.training
+    with torch.no_grad():
+        torch.testing.assert_close(loaded._image_tokens(depth), stem._image_tokens(depth), atol=0, rtol=0)
+    assert loaded.generate_text_batch(batch_of(frames)) == stem.generate_text_batch(batch_of(frames))
 
 
 def test_shift_augmentation_only_in_training():

@@ -102,6 +102,11 @@ class ErraCoarseConfig(PreTrainedConfig):
             height and width ``(top, left, height, width)``; None = the whole image (paper). The scene
             camera's workspace (table plane and 25 cm above it) lies in about ``(0.17, 0.12, 0.58, 0.76)``:
             cropping to it gives CLIP's small input about 1.5x more pixels per object.
+        tiny_conv_stem: ``image_encoder=tiny`` only: replace the ViT's patch embedding (one ``patch x patch``
+            stride-``patch`` conv) with a convolutional stem of 3x3 stride-2 convs (BatchNorm, ReLU) and a 1x1
+            conv to the hidden size (Xiao et al. 2021, "Early convolutions help transformers see better"). The
+            token grid, and everything after it, is unchanged; small objects a few pixels wide reach the
+            transformer through overlapping 3x3 filters instead of one linear map per patch.
         augment_shift_px: data augmentation in training mode: each image is shifted by a random offset of up to
             this many pixels of CLIP's input (edges replicated). 0 = none (paper).
     """
@@ -125,6 +130,7 @@ class ErraCoarseConfig(PreTrainedConfig):
     tiny_patch_size: int = 16
     tiny_vision_hidden_size: int = 64
     tiny_vision_layers: int = 2
+    tiny_conv_stem: bool = False  # tiny CLIP only: a stack of strided 3x3 convs replaces the patch embedding
     tiny_dropout: float = 0.0  # T5 dropout_rate and CLIP attention_dropout of the tiny backbones
 
     # Soft prompts (peft prefix tuning with projection).
@@ -211,6 +217,12 @@ class ErraCoarseConfig(PreTrainedConfig):
                 f"tiny_image_size ({self.tiny_image_size}) must be divisible by tiny_patch_size "
                 f"({self.tiny_patch_size})"
             )
+        if self.tiny_conv_stem:
+            if self.image_encoder != TINY:
+                raise ValueError("tiny_conv_stem needs image_encoder='tiny' (a pretrained CLIP keeps its patch embedding)")
+            p = self.tiny_patch_size
+            if p < 2 or p & (p - 1):
+                raise ValueError(f"tiny_conv_stem needs tiny_patch_size to be a power of 2 >= 2, got {p}")
         if self.num_virtual_tokens < 1:
             raise ValueError(f"num_virtual_tokens must be >= 1, got {self.num_virtual_tokens}")
         if self.max_instruction_tokens < 1:

@@ -113,7 +113,41 @@ def _load_t5(config: ErraCoarseConfig, assets: Path | None, tokenizer) -> nn.Mod
         raise _hub_error("T5 backbone", config.backbone, e) from e
 
 
+class ConvStem(nn.Module):
+    """A convolutional stem in place of a ViT's patch embedding (Xiao et al. 2021).
+
+    ``log2(patch)`` 3x3 stride-2 convs (BatchNorm, ReLU; channels 16, 32, 64, ... capped at ``hidden``) and
+    a 1x1 conv to ``hidden``: the same (B, hidden, S / patch, S / patch) grid as CLIP's patch conv.
+    """
+
+    def __init__(self, in_channels: int, hidden: int, patch: int):
+        super().__init__()
+        layers: list[nn.Module] = []
+        c = in_channels
+        for i in range(int(patch).bit_length() - 1):
+            out = min(hidden, 16 * 2**i)
+            layers += [nn.Conv2d(c, out, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(out), nn.ReLU()]
+            c = out
+        layers.append(nn.Conv2d(c, hidden, 1))
+        self.layers = nn.Sequential(*layers)
+
+    @property
+    def weight(self) -> Tensor:  # CLIPVisionEmbeddings reads patch_embedding.weight.dtype
+        return self.layers[-1].weight
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.layers(x)
+
+
 def _load_clip_vision(config: ErraCoarseConfig, assets: Path | None) -> nn.Module:
+    model = _build_clip_vision(config, assets)
+    if config.tiny_conv_stem:
+        emb = model.vision_model.embeddings
+        emb.patch_embedding = ConvStem(emb.config.num_channels, emb.embed_dim, emb.patch_size)
+    return model
+
+
+def _build_clip_vision(config: ErraCoarseConfig, assets: Path | None) -> nn.Module:
     from transformers import CLIPVisionConfig, CLIPVisionModel
 
     if assets is not None:
