@@ -136,8 +136,16 @@ def test_tiny_recipe_defaults():
         ({"augment_shift_px": -1}, "augment_shift_px"),
         ({"tiny_dropout": 1.0}, "tiny_dropout"),
         ({"tiny_conv_stem": True}, "tiny_conv_stem needs image_encoder='tiny'"),
-        ({"tiny_conv_stem": True, "backbone": "tiny", "image_encoder": "tiny", "tiny_patch_size": 12,
-          "tiny_image_size": 96}, "power of 2"),
+        (
+            {
+                "tiny_conv_stem": True,
+                "backbone": "tiny",
+                "image_encoder": "tiny",
+                "tiny_patch_size": 12,
+                "tiny_image_size": 96,
+            },
+            "power of 2",
+        ),
     ],
 )
 def test_config_rejects_bad_values(kwargs, match):
@@ -202,7 +210,8 @@ def test_conv_stem_keeps_the_token_grid_and_round_trips(tmp_path):
     plain = ErraCoarsePolicy(tiny_config())
     stem = ErraCoarsePolicy(tiny_config(tiny_conv_stem=True))
     embeddings = stem.image_encoder.vision_model.embeddings
-    assert [type(m).__name__ for m in embeddings.patch_embedding.layers].count("Conv2d") == 5  # log2(16) + 1x1
+    convs = [m for m in embeddings.patch_embedding.layers if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == 5  # log2(16) stride-2 convs and the 1x1
     depth = torch.from_numpy(random_depth(3))[:, None]
     assert stem._image_tokens(depth).shape == plain._image_tokens(depth).shape == (3, 1 + 36, 64)
     # One training step moves the BatchNorm statistics; the saved policy loads in eval mode with them.

@@ -219,7 +219,9 @@ class ErraCoarseConfig(PreTrainedConfig):
             )
         if self.tiny_conv_stem:
             if self.image_encoder != TINY:
-                raise ValueError("tiny_conv_stem needs image_encoder='tiny' (a pretrained CLIP keeps its patch embedding)")
+                raise ValueError(
+                    "tiny_conv_stem needs image_encoder='tiny' (a pretrained CLIP keeps its patch embedding)"
+                )
             p = self.tiny_patch_size
             if p < 2 or p & (p - 1):
                 raise ValueError(f"tiny_conv_stem needs tiny_patch_size to be a power of 2 >= 2, got {p}")
