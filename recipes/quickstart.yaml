@@ -12,14 +12,18 @@ train_coarse:
     policy.train_backbone: true
     policy.train_image_encoder: true
     policy.optimizer_lr: 0.001
-    policy.depth_input: intensity
+    policy.depth_input: height
+    policy.heightmap_max_m: 0.1
     policy.image_crop: "[0.17,0.12,0.58,0.76]"
+    policy.tiny_conv_stem: true
+    policy.augment_shift_px: 4
+    policy.tiny_dropout: 0.1
     policy.device: cpu
     batch_size: 32
-    steps: 2500
-    save_freq: 2500
+    steps: 2400
+    save_freq: 2400
     log_freq: 100
-    num_workers: 0
+    num_workers: 1  # a loader process: the planner trains alone on 2 cores once the motor policy is done
 train_fine:
   bc_args:
     policy.encoder: heightmap

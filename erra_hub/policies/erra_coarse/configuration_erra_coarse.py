@@ -13,6 +13,9 @@ Two recipes, both trained with ``lerobot-train`` (or ``erra-train-coarse``):
   action-language grammar and the dataset's instructions (saved with the policy). They have no
   pretraining to preserve, so the recipe trains them too, at lr 1e-3, and feeds CLIP's patch tokens
   (a from-scratch ViT learns the scene state far faster from its patches than from its pooled token).
+  The CPU quickstart (``recipes/quickstart.yaml``) adds what a from-scratch encoder needs to see objects a
+  few pixels wide from ~1,500 images: the workspace crop, heights instead of raw depth, a convolutional
+  stem (``tiny_conv_stem``), shift augmentation and dropout.
 
 The fields left ``None`` take the recipe's value in ``__post_init__`` (``tiny`` or not), so the tiny
 recipe is just the two backbone flags; any of them can still be set explicitly.
@@ -93,9 +96,9 @@ class ErraCoarseConfig(PreTrainedConfig):
             ``heightmap_max_m`` as [0, 1]): the table's depth gradient is gone and a 3 cm object is 20% of
             the range instead of 3%. ``heightmap``: back-projected to a
             top-down 1 cm heightmap of the workspace (``erra_hub.policies.heightmap``), heights 0 to
-            ``heightmap_max_m`` as [0, 1] intensity. (Measured on the CPU quickstart data,
-            a from-scratch ``tiny`` ViT did not learn better from ``height`` or ``heightmap``; they are kept
-            as options for larger runs.)
+            ``heightmap_max_m`` as [0, 1] intensity. (Measured on the CPU quickstart data: with CLIP's
+            patch embedding a from-scratch ``tiny`` ViT did not learn better from ``height``; with
+            ``tiny_conv_stem`` it does, and the quickstart recipe uses ``height``.)
         depth_min_m, depth_max_m: depth range mapped to CLIP's [0, 1] intensity (nearer = brighter).
         heightmap_max_m: height mapped to intensity 1 with ``depth_input=height`` or ``heightmap`` (higher is clipped).
         image_crop: ``depth_input=intensity`` or ``height``: the part of the depth image CLIP sees, as fractions of its
