@@ -17,8 +17,9 @@ Two recipes, both trained with ``lerobot-train`` (or ``erra-train-coarse``):
   few pixels wide from ~1,500 images: the workspace crop, heights instead of raw depth, a convolutional
   stem (``tiny_conv_stem``), shift augmentation and dropout.
 
-The fields left ``None`` take the recipe's value in ``__post_init__`` (``tiny`` or not), so the tiny
-recipe is just the two backbone flags; any of them can still be set explicitly.
+The fields left ``None`` take the recipe's value in ``__post_init__`` (``tiny`` or not), so a tiny run
+needs only the two backbone flags (the quickstart's input options above are set in its recipe, not
+defaulted); any of them can still be set explicitly.
 """
 
 from __future__ import annotations
