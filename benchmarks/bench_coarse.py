@@ -66,13 +66,8 @@ def train_variant(name: str, repo_id: str, root: Path, out: Path, args) -> tuple
     from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
     from erra_hub.scripts.erra_train_coarse import apply_erra_defaults
 
-    policy = ErraCoarseConfig(
-        device="cpu",
-        backbone="tiny",
-        image_encoder="tiny",
-        num_epochs=args.epochs,
-        **{**args.policy_overrides, **VARIANTS[name]},
-    )
+    defaults = {"device": "cpu", "backbone": "tiny", "image_encoder": "tiny", "num_epochs": args.epochs}
+    policy = ErraCoarseConfig(**{**defaults, **args.policy_overrides, **VARIANTS[name]})
     cfg = TrainPipelineConfig(
         dataset=DatasetConfig(repo_id=repo_id, root=str(root)),
         policy=policy,
@@ -226,7 +221,22 @@ def latency_worker(spec: str, threads: int, n: int) -> dict:
             cpu_times.append(time.process_time() - cpu_start)
             outputs.append(out[0])
     ms, cpu_ms = np.array(times) * 1000, np.array(cpu_times) * 1000
+    cold = {}
+    language_model = getattr(policy, "language_model", None)
+    if language_model is not None:  # backbone=minilm caches an instruction's states: time the first call too
+        cold_times = []
+        for i in range(n):
+            language_model.clear_cache()
+            start = time.perf_counter()
+            policy.predict_next_step([instructions[i % 3]], depth, [i % 2], constrained=constrained)
+            cold_times.append(time.perf_counter() - start)
+        cold_ms = np.array(cold_times) * 1000
+        cold = {
+            "cold_p50_ms": float(np.percentile(cold_ms, 50)),
+            "cold_p95_ms": float(np.percentile(cold_ms, 95)),
+        }
     return {
+        **cold,
         "spec": spec,
         "threads": threads,
         "decoding": "constrained" if constrained else "greedy",

@@ -129,7 +129,20 @@ def load_recipe(path: str | Path) -> Recipe:
     if not path.exists():
         raise ValueError(f"recipe not found: {path}")
     data = yaml.safe_load(path.read_text()) or {}
-    return _build(Recipe, data, "")
+    recipe = _build(Recipe, data, "")
+    _check_targets(recipe)
+    return recipe
+
+
+def _check_targets(recipe: Recipe) -> None:
+    """Targets are ``METRIC`` (the main evaluation) or ``EXTRA.METRIC`` for a named extra evaluation."""
+    names = [e.get("name") for e in recipe.evaluate.extra]
+    for key in recipe.targets:
+        name, _, metric = key.rpartition(".")
+        if metric not in ("plan_success", "task_success"):
+            raise ValueError(f"target {key!r}: the metric must be plan_success or task_success")
+        if name and name not in names:
+            raise ValueError(f"target {key!r} names no evaluate.extra run; extra runs: {names}")
 
 
 def _flags(args: dict[str, Any]) -> list[str]:
@@ -363,8 +376,11 @@ class RecipeRunner:
         for extra in e.extra:
             extra = dict(extra)
             name = extra.pop("name")
+            # erra-eval's switches (--plan-only) are argparse flags: true -> the bare flag, false -> absent.
+            switches = [f"--{k}" for k, v in extra.items() if v is True]
+            extra = {k: v for k, v in extra.items() if not isinstance(v, bool)}
             self._run(
-                [*base, *_flags(extra), f"--out={self.eval_dir() / name}"],
+                [*base, *_flags(extra), *switches, f"--out={self.eval_dir() / name}"],
                 self.out / "logs" / f"evaluate_{name}.log",
                 env={"HF_HUB_OFFLINE": "1"},
             )
@@ -376,6 +392,7 @@ class RecipeRunner:
         self._require(report_path, "evaluate")
         report = json.loads(report_path.read_text())
         tot = report["families"]["total"]
+        measured = {k: self._measured(k, tot) for k in self.r.targets}
         summary = {
             "recipe": self.r.name,
             "stage_seconds": self._stage_seconds(),
@@ -383,11 +400,24 @@ class RecipeRunner:
             "plan_success": tot["plan_success"],
             "task_success": tot["task_success"],
             "targets": self.r.targets,
-            "targets_met": all(tot.get(k, 0.0) >= v for k, v in self.r.targets.items()),
+            "measured": measured,
+            "targets_met": all(
+                measured[k] is not None and measured[k] >= v for k, v in self.r.targets.items()
+            ),
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         print((self.eval_dir() / "report.md").read_text())
         return summary
+
+    def _measured(self, target: str, total: dict) -> float | None:
+        """A target's measured value: ``plan_success`` of the main evaluation, or ``NAME.plan_success`` of
+        the extra evaluation ``NAME`` (None where it was not measured)."""
+        name, _, metric = target.rpartition(".")
+        if name:
+            path = self.eval_dir() / name / "report.json"
+            self._require(path, "evaluate")
+            total = json.loads(path.read_text())["families"]["total"]
+        return total.get(metric)
 
     def _stage_seconds(self) -> dict:
         out = {}

@@ -34,21 +34,31 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def _pct(rate: float | None) -> str:
+    return "-" if rate is None else f"{100 * rate:.1f}%"
+
+
+def _ci(ci: list[float] | None) -> str:
+    return "-" if ci is None else f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
 def _rates(rows: list[dict]) -> dict:
+    """Rates over trials; task success is None where a trial did not measure it (``--plan-only``)."""
     n = len(rows)
     plan = sum(bool(r["plan_success"]) for r in rows)
+    measured = all(r["task_success"] is not None for r in rows)
     task = sum(bool(r["task_success"]) for r in rows)
     out = {
         "trials": n,
         "plan_success": plan / n if n else 0.0,
-        "task_success": task / n if n else 0.0,
+        "task_success": (task / n if n else 0.0) if measured else None,
         "plan_ci95": list(wilson_interval(plan, n)),
-        "task_ci95": list(wilson_interval(task, n)),
+        "task_ci95": list(wilson_interval(task, n)) if measured else None,
         "mean_steps": sum(r["decisions"] for r in rows) / n if n else 0.0,
         "mean_episode_s": sum(r["wall_s"] for r in rows) / n if n else 0.0,
     }
     perturbed = [r for r in rows if r.get("events")]
-    if perturbed:
+    if perturbed and measured:
         out["perturbed_trials"] = len(perturbed)
         out["recovered"] = sum(bool(r["task_success"]) for r in perturbed) / len(perturbed)
     return out
@@ -91,13 +101,14 @@ def render_markdown(report: dict) -> str:
     cells = []
     for f in fams:
         r = report["families"][f]
-        cells.append(f"{100 * r['plan_success']:.1f}% | {100 * r['task_success']:.1f}%")
+        cells.append(f"{_pct(r['plan_success'])} | {_pct(r['task_success'])}")
     label = f"ours: {report.get('agent')} (coarse={report.get('coarse')}, fine={report.get('fine')})"
     lines = [
         f"# Evaluation: {report.get('agent')} / split {report.get('split')} / perturbation {report.get('perturbation')}",
         "",
         f"{report.get('trials_per_task')} trials per task on test seeds from {report.get('seed_start')}; "
-        "plan = planner + oracle skills; task = planner + the fine side.",
+        "plan = planner + oracle skills; task = planner + the fine side"
+        + (" (not run: --plan-only)." if report.get("plan_only") else "."),
         "",
         head,
         sep,
@@ -115,9 +126,8 @@ def render_markdown(report: dict) -> str:
     for t, r in report["tasks"].items():
         pc, tc = r["plan_ci95"], r["task_ci95"]
         lines.append(
-            f"| {t} | {r['family']} | {r['trials']} | {100 * r['plan_success']:.1f}% | "
-            f"[{100 * pc[0]:.1f}, {100 * pc[1]:.1f}] | {100 * r['task_success']:.1f}% | "
-            f"[{100 * tc[0]:.1f}, {100 * tc[1]:.1f}] | {r['mean_steps']:.2f} |"
+            f"| {t} | {r['family']} | {r['trials']} | {_pct(r['plan_success'])} | {_ci(pc)} | "
+            f"{_pct(r['task_success'])} | {_ci(tc)} | {r['mean_steps']:.2f} |"
         )
     tot = report["families"].get("total", {})
     if "recovered" in tot:
@@ -148,7 +158,7 @@ def plot_per_task(reports: list[dict], path: Path) -> None:
         name = r.get("label") or r.get("agent")
         for j, metric in enumerate(("plan_success", "task_success")):
             xs = [k + (2 * i + j) * width - 0.4 + width / 2 for k in range(len(tasks))]
-            ys = [100 * r["tasks"].get(t, {}).get(metric, 0.0) for t in tasks]
+            ys = [100 * (r["tasks"].get(t, {}).get(metric) or 0.0) for t in tasks]
             ax.bar(xs, ys, width, label=f"{name} {metric.split('_')[0]}")
     ax.set_xticks(range(len(tasks)))
     ax.set_xticklabels(tasks, rotation=60, ha="right", fontsize=8)
@@ -189,9 +199,7 @@ def compare(dirs: list[Path], out_dir: Path) -> Path:
         cells = []
         for f in FAMILY_ORDER:
             r = rep["families"].get(f)
-            cells.append(
-                "- | -" if r is None else f"{100 * r['plan_success']:.1f}% | {100 * r['task_success']:.1f}%"
-            )
+            cells.append("- | -" if r is None else f"{_pct(r['plan_success'])} | {_pct(r['task_success'])}")
         lines.append(f"| {rep['label']} | " + " | ".join(cells) + " |")
     (out_dir / "compare.md").write_text("\n".join(lines) + "\n")
     return out_dir

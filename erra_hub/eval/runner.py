@@ -41,6 +41,7 @@ class EvalConfig:
     device: str = "cpu"
     rerun: bool = False  # serve each worker's episodes live to a Rerun viewer (gRPC port 9876 + worker)
     rerun_save: str | None = None  # a directory: one .rrd per task-success trial
+    plan_only: bool = False  # measure plan success only (planner + oracle skills); no motor-policy run
 
     def validate(self) -> None:
         if self.agent not in AGENTS:
@@ -134,7 +135,8 @@ def run_trial(task_id: str, seed: int) -> dict:
     agent_cls = ErraAgent if cfg.agent == "erra" else InferAllAgent
     t0 = time.perf_counter()
     results = []
-    for executor, stop in ((OracleSkills(), True), (fine, False)):
+    runs = ((OracleSkills(), True),) if cfg.plan_only else ((OracleSkills(), True), (fine, False))
+    for executor, stop in runs:
         ep = Episode(world, task_id, seed)
         instruction = make_instruction(
             cfg.split, ep.instruction, task_id, ep.task.slot_name(world), seed, _STATE["user_file"]
@@ -146,14 +148,14 @@ def run_trial(task_id: str, seed: int) -> dict:
             viz.finish(result.success, result.failure)
             viz.logger.close()
         results.append(result)
-    plan_r, task_r = results
+    plan_r, task_r = results[0], results[-1]
     return {
         "task_id": task_id,
         "family": FAMILIES[task_id],
         "seed": seed,
         "instruction": instruction,
         "plan_success": plan_r.plan_correct,
-        "task_success": task_r.success,
+        "task_success": None if cfg.plan_only else task_r.success,
         "plan_steps": plan_r.steps,
         "plan_oracle_steps": plan_r.oracle_steps,  # where plan_steps ends wrong, the step it should have been
         "steps": task_r.steps,
@@ -272,6 +274,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         "split": cfg.split,
         "instructions_file": cfg.instructions,
         "perturbation": cfg.perturbation,
+        "plan_only": cfg.plan_only,
         "slip_p": cfg.slip_p if cfg.perturbation == "slip" else None,
         "trials_per_task": cfg.trials_per_task,
         "seed_start": cfg.seed_start,

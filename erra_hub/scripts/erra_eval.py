@@ -36,6 +36,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, default=Path("outputs/eval"))
     ap.add_argument("--rerun", action="store_true", help="serve each worker's episodes to a Rerun viewer")
     ap.add_argument("--rerun-save", default=None, help="directory for one .rrd per trial")
+    ap.add_argument(
+        "--plan-only",
+        action="store_true",
+        help="measure plan success only (planner + oracle skills); skips the motor-policy run",
+    )
     return ap
 
 
@@ -73,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             device=a.device,
             rerun=a.rerun,
             rerun_save=a.rerun_save,
+            plan_only=a.plan_only,
         )
         cfg.validate()
     except ValueError as e:
@@ -83,9 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(e))
     print((Path(cfg.out) / "report.md").read_text())
     fam = report["families"]["total"]
-    print(
-        f"total plan success {100 * fam['plan_success']:.1f}%, task success {100 * fam['task_success']:.1f}%"
-    )
+    task = "not measured" if fam["task_success"] is None else f"{100 * fam['task_success']:.1f}%"
+    print(f"total plan success {100 * fam['plan_success']:.1f}%, task success {task}")
     return 0
 
 

@@ -14,6 +14,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
+from coarse_helpers import INPUTS, batch_of, random_depth, tiny_config  # noqa: E402
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
@@ -26,28 +27,6 @@ from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     canonical_text,
 )
 from erra_hub.tasks.language import DONE, all_steps, is_step, split_plan
-
-INPUTS = {
-    DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, 240, 320)),
-    STATE_KEY: PolicyFeature(FeatureType.STATE, (1,)),
-}
-
-
-def tiny_config(**kwargs) -> ErraCoarseConfig:
-    return ErraCoarseConfig(
-        device="cpu", backbone="tiny", image_encoder="tiny", input_features=dict(INPUTS), **kwargs
-    )
-
-
-def batch_of(frames) -> dict:
-    """A LeRobot-style batch (depth in mm, as ``lerobot-train`` reads it by default)."""
-    return {
-        "task": [f.instruction for f in frames],
-        DEPTH_KEY: torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None] * 1000.0,
-        STATE_KEY: torch.tensor([[float(f.tactile)] for f in frames]),
-        NEXT_STEP_KEY: [f.next_step for f in frames],
-        PLAN_KEY: [f.remaining_plan for f in frames],
-    }
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -87,10 +66,6 @@ def trained(tmp_path_factory):
         scheduler.step()
         losses.append(loss.item())
     return policy.eval(), losses
-
-
-def random_depth(b: int, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).uniform(0.5, 1.3, (b, 240, 320)).astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------- config
@@ -156,8 +131,8 @@ def test_config_rejects_bad_values(kwargs, match):
 def test_image_crop_shows_clip_only_the_cropped_part():
     depth = torch.full((1, 1, 240, 320), 1.2)
     depth[..., :120, :] = 0.6  # the top half is near
-    whole = ErraCoarsePolicy(tiny_config())._depth_to_clip(depth)
-    bottom = ErraCoarsePolicy(tiny_config(image_crop=(0.5, 0.0, 0.5, 1.0)))._depth_to_clip(depth)
+    whole = ErraCoarsePolicy(tiny_config()).model._depth_to_clip(depth)
+    bottom = ErraCoarsePolicy(tiny_config(image_crop=(0.5, 0.0, 0.5, 1.0))).model._depth_to_clip(depth)
     assert whole[0, 0, 0, 0] > whole[0, 0, -1, 0]  # near top, far bottom
     assert torch.allclose(bottom, bottom[:, :, -1:, :1].expand_as(bottom))  # only the far half is left
 
@@ -177,11 +152,11 @@ def test_height_input_is_flat_on_the_empty_table_and_raised_on_objects():
         scene = torch.from_numpy(w.depth_m())[None, None]
     finally:
         w.close()
-    flat = policy._heights(table)[0, 0]
+    flat = policy.model._heights(table)[0, 0]
     assert flat[160:].abs().max() < 0.01  # the near half of the table (no robot there) is at height 0
-    raised = policy._heights(scene)[0, 0] - flat
+    raised = policy.model._heights(scene)[0, 0] - flat
     assert abs(float(raised.max()) - top) < 0.01  # the cube's top face, at its height
-    assert float(policy._depth_to_clip(scene).mean()) > float(policy._depth_to_clip(table).mean())
+    assert float(policy.model._depth_to_clip(scene).mean()) > float(policy.model._depth_to_clip(table).mean())
 
 
 def test_heightmap_input_shows_an_object_as_a_raised_blob():
@@ -189,7 +164,7 @@ def test_heightmap_input_shows_an_object_as_a_raised_blob():
 
     policy = ErraCoarsePolicy(tiny_config(depth_input="heightmap", heightmap_max_m=0.1))
     empty = torch.full((1, 1, 240, 320), 2.0)  # no table in view: heights stay 0
-    x = policy._depth_to_clip(empty)
+    x = policy.model._depth_to_clip(empty)
     assert torch.allclose(x, x[:, :, :1, :1].expand_as(x))
     hm = torch.zeros(1, 1, 48, 66)
     hm[..., 20:28, 30:40] = 0.2 / HEIGHTMAP_UNIT_M  # a 20 cm object: clipped to intensity 1
@@ -198,8 +173,8 @@ def test_heightmap_input_shows_an_object_as_a_raised_blob():
         def forward(self, depth_m):
             return hm
 
-    policy.heightmap = Fixed()
-    x = policy._depth_to_clip(empty)[0, 0]
+    policy.model.heightmap = Fixed()
+    x = policy.model._depth_to_clip(empty)[0, 0]
     mid = x[x.shape[0] * 24 // 48, x.shape[1] * 35 // 66]
     assert torch.isclose(mid, torch.tensor((1.0 - CLIP_MEAN[0]) / CLIP_STD[0]), atol=1e-4)
     assert x[0, 0] < mid
@@ -209,11 +184,11 @@ def test_conv_stem_keeps_the_token_grid_and_round_trips(tmp_path):
     torch.manual_seed(0)
     plain = ErraCoarsePolicy(tiny_config())
     stem = ErraCoarsePolicy(tiny_config(tiny_conv_stem=True))
-    embeddings = stem.image_encoder.vision_model.embeddings
+    embeddings = stem.model.image_encoder.vision_model.embeddings
     convs = [m for m in embeddings.patch_embedding.layers if isinstance(m, torch.nn.Conv2d)]
     assert len(convs) == 5  # log2(16) stride-2 convs and the 1x1
     depth = torch.from_numpy(random_depth(3))[:, None]
-    assert stem._image_tokens(depth).shape == plain._image_tokens(depth).shape == (3, 1 + 36, 64)
+    assert stem.model._image_tokens(depth).shape == plain.model._image_tokens(depth).shape == (3, 1 + 36, 64)
     # One training step moves the BatchNorm statistics; the saved policy loads in eval mode with them.
     frames = [f for ep in make_episodes(4, seed=1) for f in ep]
     stem.train()
@@ -223,7 +198,9 @@ def test_conv_stem_keeps_the_token_grid_and_round_trips(tmp_path):
     loaded = ErraCoarsePolicy.from_pretrained(tmp_path)
     assert loaded.config.tiny_conv_stem and not loaded.training
     with torch.no_grad():
-        torch.testing.assert_close(loaded._image_tokens(depth), stem._image_tokens(depth), atol=0, rtol=0)
+        torch.testing.assert_close(
+            loaded.model._image_tokens(depth), stem.model._image_tokens(depth), atol=0, rtol=0
+        )
     assert loaded.generate_text_batch(batch_of(frames)) == stem.generate_text_batch(batch_of(frames))
 
 
@@ -231,10 +208,10 @@ def test_shift_augmentation_only_in_training():
     policy = ErraCoarsePolicy(tiny_config(augment_shift_px=4))
     depth = torch.from_numpy(random_depth(8))[:, None]
     policy.eval()
-    assert torch.equal(policy._depth_to_clip(depth), policy._depth_to_clip(depth))
+    assert torch.equal(policy.model._depth_to_clip(depth), policy.model._depth_to_clip(depth))
     policy.train()
     torch.manual_seed(0)
-    a, b = policy._depth_to_clip(depth), policy._depth_to_clip(depth)
+    a, b = policy.model._depth_to_clip(depth), policy.model._depth_to_clip(depth)
     assert a.shape == b.shape and not torch.equal(a, b)
 
 
@@ -278,7 +255,7 @@ def trainable_groups(policy: ErraCoarsePolicy) -> set[str]:
     groups = set()
     for name, p in policy.named_parameters():
         if p.requires_grad:
-            groups.add("prompt" if ".prompt_encoder." in f".{name}" else name.split(".")[0])
+            groups.add("prompt" if ".prompt_encoder." in f".{name}" else name.split(".")[1])
     return groups
 
 
@@ -288,15 +265,18 @@ def test_frozen_backbone_trains_only_prompts_projection_and_tactile():
     prompt = [n for n, p in policy.named_parameters() if p.requires_grad and "prompt_encoder" in n]
     # the 2-layer MLP reparameterisation: embedding -> Linear -> Tanh -> Linear
     assert any("transform.0" in n for n in prompt) and any("transform.2" in n for n in prompt)
-    assert all(not p.requires_grad for p in policy.t5.get_base_model().parameters())
-    assert all(not p.requires_grad for p in policy.image_encoder.parameters())
+    assert all(not p.requires_grad for p in policy.model.t5.get_base_model().parameters())
+    assert all(not p.requires_grad for p in policy.model.image_encoder.parameters())
     assert {id(p) for p in policy.get_optim_params()} == {
         id(p) for p in policy.parameters() if p.requires_grad
     }
     no_touch = ErraCoarsePolicy(
         tiny_config(train_backbone=False, train_image_encoder=False, use_tactile=False)
     )
-    assert trainable_groups(no_touch) == {"prompt", "image_projection"} and no_touch.tactile_embedding is None
+    assert (
+        trainable_groups(no_touch) == {"prompt", "image_projection"}
+        and no_touch.model.tactile_embedding is None
+    )
 
 
 def test_tiny_recipe_trains_backbone_too(policy):
@@ -373,6 +353,28 @@ def test_save_load_round_trip_is_exact(trained, tmp_path):
     assert loaded.generate_text_batch(batch) == policy.generate_text_batch(batch)
     with torch.no_grad():
         assert torch.equal(loaded.forward(batch)[0], policy.forward(batch)[0])
+
+
+def test_a_checkpoint_from_before_the_network_split_still_loads(trained, tmp_path):
+    """Checkpoints saved before ``ErraCoarsePolicy.model`` existed keep their top-level keys (``t5.*``, ...)."""
+    from safetensors import safe_open
+    from safetensors.torch import save_model
+
+    policy, _ = trained
+    policy.save_pretrained(tmp_path)
+    old_layout = torch.nn.Module()
+    for name, child in policy.model.named_children():
+        old_layout.add_module(name, child)
+    save_model(old_layout, str(tmp_path / "model.safetensors"))
+    with safe_open(str(tmp_path / "model.safetensors"), "pt") as f:
+        assert any(k.startswith("t5.") for k in f.keys()) and not any(
+            k.startswith("model.") for k in f.keys()
+        )
+    loaded = ErraCoarsePolicy.from_pretrained(tmp_path)
+    for key, value in policy.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[key], value, atol=0, rtol=0)
+    batch = batch_of([f for ep in make_episodes(4, seed=202) for f in ep])
+    assert loaded.generate_text_batch(batch) == policy.generate_text_batch(batch)
 
 
 def test_from_pretrained_with_a_hub_repo_id(trained, tmp_path, monkeypatch):
@@ -481,12 +483,12 @@ def test_greedy_decode_matches_transformers_generate(trained, constrained):
     frames = [f for ep in make_episodes(4, seed=301) for f in ep]
     b = batch_of(frames)
     instructions, depth_m, tactile = policy._inputs_from_batch(b)
-    embeds, mask = policy._encoder_inputs(instructions, depth_m, tactile)
-    base = policy.t5.get_base_model()
+    embeds, mask = policy.model._encoder_inputs(instructions, depth_m, tactile)
+    base = policy.model.t5.get_base_model()
     with torch.no_grad():
         enc = base.get_encoder()(inputs_embeds=embeds, attention_mask=mask)
-        extra = {"prefix_allowed_tokens_fn": policy.grammar().allowed} if constrained else {}
-        reference = policy.t5.generate(
+        extra = {"prefix_allowed_tokens_fn": policy.model.grammar().allowed} if constrained else {}
+        reference = policy.model.t5.generate(
             input_ids=mask[:, :1],  # peft requires it; transformers only reads the batch size here
             encoder_outputs=enc,
             attention_mask=mask,
@@ -498,7 +500,7 @@ def test_greedy_decode_matches_transformers_generate(trained, constrained):
             pad_token_id=policy.tokenizer.pad_token_id,
             **extra,
         )[:, 1:]
-    assert torch.equal(policy.greedy_decode(enc, mask, constrained), reference)
+    assert torch.equal(policy.model.greedy_decode(enc, mask, constrained), reference)
 
 
 def test_constrained_decoding_yields_only_valid_steps(policy):

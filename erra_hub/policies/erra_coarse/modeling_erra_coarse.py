@@ -11,6 +11,11 @@
   the decoder's self-attention (the cross-attention cache is reset so cross-attention still reads the
   encoder output); the encoder sees no prefix. T5 and CLIP stay frozen unless ``train_backbone`` /
   ``train_image_encoder`` are set (the ``tiny`` recipe).
+* ``backbone=minilm``: Lambda_e is not T5's word embedding but the frozen all-MiniLM-L6-v2's mean-pooled
+  sentence embedding and last-layer token states of the instruction, each projected to ``d_model``
+  (``language_projection``); the T5 is a small from-scratch fusion encoder-decoder that trains with the
+  soft prompts, I_e and T_e. MiniLM's weights never change, so its states are cached per instruction
+  (``language_model.FrozenLanguageEncoder``); in training, words can be masked first (``lm_word_dropout``).
 * Loss: token cross-entropy on the label (``transformers`` T5 loss, mean over label tokens).
 * Decoding: greedy (``generate``), optionally constrained to the action-language grammar.
 
@@ -26,6 +31,7 @@ from __future__ import annotations
 import builtins
 import logging
 import os
+import tempfile
 import warnings
 from pathlib import Path
 from typing import Any, TypeVar
@@ -39,7 +45,7 @@ from lerobot.utils.constants import OBS_STATE
 from torch import Tensor, nn
 
 from erra_hub.policies.checks import all_finite
-from erra_hub.policies.erra_coarse.configuration_erra_coarse import TINY, ErraCoarseConfig
+from erra_hub.policies.erra_coarse.configuration_erra_coarse import MINILM, TINY, ErraCoarseConfig
 from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     GrammarConstraint,
     build_tiny_tokenizer,
@@ -55,7 +61,9 @@ TASK_KEY = "task"
 # Sub-folders of a saved policy that let it be rebuilt without the Hub (config.json and
 # model.safetensors are LeRobot's; the weights of T5 and CLIP are in model.safetensors).
 TOKENIZER_DIR, T5_CONFIG_DIR, CLIP_CONFIG_DIR = "tokenizer", "t5", "clip_vision"
-ASSET_PATTERNS = [f"{TOKENIZER_DIR}/*", f"{T5_CONFIG_DIR}/*", f"{CLIP_CONFIG_DIR}/*"]
+LANGUAGE_MODEL_DIR = "language_model"  # backbone=minilm: the frozen encoder's config and tokenizer
+NETWORK_PREFIX = "model."  # ErraCoarsePolicy.model: the network's keys in model.safetensors
+ASSET_PATTERNS = [f"{d}/*" for d in (TOKENIZER_DIR, T5_CONFIG_DIR, CLIP_CONFIG_DIR, LANGUAGE_MODEL_DIR)]
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)  # transformers.utils.constants.OPENAI_CLIP_MEAN
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 _STEP_INDEX = {s: i for i, s in enumerate(all_steps())}
@@ -79,6 +87,8 @@ def _load_tokenizer(config: ErraCoarseConfig, assets: Path | None, instructions:
         return AutoTokenizer.from_pretrained(str(assets / TOKENIZER_DIR))
     if config.backbone == TINY:
         return build_tiny_tokenizer(instructions)
+    if config.backbone == MINILM:  # the decoder writes steps only: the grammar's words suffice
+        return build_tiny_tokenizer()
     try:
         return AutoTokenizer.from_pretrained(config.backbone)
     except Exception as e:  # noqa: BLE001 - any hub/IO failure gets the same actionable message
@@ -90,7 +100,7 @@ def _load_t5(config: ErraCoarseConfig, assets: Path | None, tokenizer) -> nn.Mod
 
     if assets is not None:  # weights follow from model.safetensors
         return T5ForConditionalGeneration(T5Config.from_pretrained(str(assets / T5_CONFIG_DIR)))
-    if config.backbone == TINY:
+    if config.backbone in (TINY, MINILM):
         t5_config = T5Config(
             vocab_size=len(tokenizer),
             d_model=config.tiny_d_model,
@@ -139,6 +149,25 @@ class ConvStem(nn.Module):
         return self.layers(x)
 
 
+def _load_language_model(config: ErraCoarseConfig, assets: Path | None) -> nn.Module | None:
+    """``backbone=minilm``: the frozen encoder, from the installed package or a saved policy's folder."""
+    if config.backbone != MINILM:
+        return None
+    from erra_hub.policies.erra_coarse.language_model import FrozenLanguageEncoder, load_minilm
+
+    if assets is not None:  # weights follow from model.safetensors
+        from transformers import AutoConfig, AutoModel, AutoTokenizer
+
+        folder = assets / LANGUAGE_MODEL_DIR
+        if not folder.is_dir():
+            raise FileNotFoundError(f"{assets} has no {LANGUAGE_MODEL_DIR}/ folder for backbone='{MINILM}'")
+        model = AutoModel.from_config(AutoConfig.from_pretrained(str(folder)))
+        tokenizer = AutoTokenizer.from_pretrained(str(folder))
+    else:
+        model, tokenizer = load_minilm()
+    return FrozenLanguageEncoder(model, tokenizer, config.max_instruction_tokens)
+
+
 def _load_clip_vision(config: ErraCoarseConfig, assets: Path | None) -> nn.Module:
     model = _build_clip_vision(config, assets)
     if config.tiny_conv_stem:
@@ -177,6 +206,246 @@ def _dataset_instructions(dataset_meta: Any) -> list[str]:
     if tasks is None:
         return []
     return [str(t) for t in tasks.index]
+
+
+class ErraCoarse(nn.Module):
+    """The planner's network; :class:`ErraCoarsePolicy` wraps it for LeRobot (as ``ACT`` / ``ACTPolicy``).
+
+    Submodules: ``t5`` (peft prefix-tuned T5), ``language_model`` + ``language_projection``
+    (``backbone=minilm``), ``image_encoder`` + ``image_projection`` (CLIP vision tower -> I_e),
+    ``tactile_embedding`` (T_e). Inputs here are already checked: depth in metres (B, 1, H, W), tactile
+    (B,) long.
+    """
+
+    def __init__(self, config: ErraCoarseConfig, assets: Path | None = None, instructions: list[str] = ()):
+        """Builds the tokenizer and the modules, from a saved policy's ``assets`` folder if given."""
+        super().__init__()
+        from peft import PrefixTuningConfig, TaskType, get_peft_model
+
+        self.config = config
+        self.tokenizer = _load_tokenizer(config, assets, list(instructions))
+        t5 = _load_t5(config, assets, self.tokenizer)
+        d_model = t5.config.d_model
+        prefix = PrefixTuningConfig(
+            task_type=TaskType.SEQ_2_SEQ_LM,
+            num_virtual_tokens=config.num_virtual_tokens,
+            prefix_projection=True,  # Embedding -> Linear -> Tanh -> Linear: the paper's 2-layer MLP
+            encoder_hidden_size=config.prefix_hidden_size,
+            # peft would derive the key/value width from d_model; T5 v1.1 small (flan-t5-small, t5-small-lm-adapt)
+            # has num_heads * d_kv = 384 != d_model = 512, so give the attention shape explicitly.
+            num_layers=t5.config.num_decoder_layers,
+            num_attention_heads=t5.config.num_heads,
+            token_dim=t5.config.num_heads * t5.config.d_kv,
+        )
+        self.t5 = get_peft_model(t5, prefix)  # freezes every T5 weight, adds the trainable prompt encoder
+        self.language_model = _load_language_model(config, assets)
+        self.language_projection = (
+            nn.Linear(self.language_model.hidden_size, d_model) if self.language_model is not None else None
+        )
+        self.image_encoder = _load_clip_vision(config, assets)
+        self.image_projection = nn.Linear(self.image_encoder.config.hidden_size, d_model)
+        self.tactile_embedding = nn.Embedding(2, d_model) if config.use_tactile else None
+        self.heightmap = HeightmapProjector() if config.depth_input == "heightmap" else None
+        self.height_projector = HeightmapProjector() if config.depth_input == "height" else None
+        self.register_buffer("clip_mean", torch.tensor(CLIP_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("clip_std", torch.tensor(CLIP_STD).view(1, 3, 1, 1), persistent=False)
+
+        # With a frozen pretrained language model, the T5 on top is a from-scratch fusion encoder-decoder.
+        self.t5.get_base_model().requires_grad_(config.train_backbone or config.backbone == MINILM)
+        self.image_encoder.requires_grad_(config.train_image_encoder)
+        self._grammar: GrammarConstraint | None = None
+
+    @property
+    def device(self) -> torch.device:
+        return self.image_projection.weight.device
+
+    def loss(
+        self, instructions: list[str], depth_m: Tensor, tactile: Tensor | None, targets: list[str]
+    ) -> tuple[Tensor, Tensor, dict]:
+        """(mean loss, per-sample loss (B,), teacher-forced accuracies) of the targets' tokens."""
+        embeds, mask = self._encoder_inputs(instructions, depth_m, tactile)
+        labels = self._tokenize_targets(targets)
+        out = self.t5(inputs_embeds=embeds, attention_mask=mask, labels=labels)
+        valid = labels != -100
+        token_loss = F.cross_entropy(out.logits.transpose(1, 2), labels, ignore_index=-100, reduction="none")
+        per_sample = (token_loss * valid).sum(1) / valid.sum(1).clamp(min=1)
+        with torch.no_grad():
+            hit = (out.logits.argmax(-1) == labels) | ~valid
+            info = {
+                "token_accuracy": float(hit[valid].float().mean()) if valid.any() else 0.0,
+                "sequence_accuracy": float(hit.all(1).float().mean()),
+            }
+        return out.loss, per_sample, info
+
+    def _depth_to_clip(self, depth_m: Tensor) -> Tensor:
+        """(B, 1, H, W) metres -> (B, 3, S, S) CLIP-normalised pixels (see module docstring)."""
+        if self.heightmap is not None:
+            x = (self.heightmap(depth_m) * HEIGHTMAP_UNIT_M / self.config.heightmap_max_m).clamp(0.0, 1.0)
+        else:
+            if self.config.depth_input == "height":
+                x = (self._heights(depth_m) / self.config.heightmap_max_m).clamp(0.0, 1.0)
+            else:
+                lo, hi = self.config.depth_min_m, self.config.depth_max_m
+                x = (hi - depth_m.clamp(lo, hi)) / (hi - lo)
+            if self.config.image_crop is not None:
+                h, w = x.shape[-2:]
+                top, left, height, width = self.config.image_crop
+                r0, c0 = round(top * h), round(left * w)
+                x = x[..., r0 : r0 + max(1, round(height * h)), c0 : c0 + max(1, round(width * w))]
+        size = self.image_encoder.config.image_size
+        x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+        k = self.config.augment_shift_px
+        if self.training and k > 0:  # random translation, one offset per image
+            padded = F.pad(x, (k, k, k, k), mode="replicate")
+            off = torch.randint(0, 2 * k + 1, (x.shape[0], 2)).tolist()
+            x = torch.stack([padded[i, :, a : a + size, b : b + size] for i, (a, b) in enumerate(off)])
+        return (x.expand(-1, 3, -1, -1) - self.clip_mean) / self.clip_std
+
+    def _heights(self, depth_m: Tensor) -> Tensor:
+        """(B, 1, H, W) depth metres -> each pixel's height above the table in metres (nominal camera)."""
+        ray_z = self.height_projector.rays(*depth_m.shape[-2:], depth_m.device)[2]
+        return self.height_projector.cam2world[2, 3] + depth_m * ray_z
+
+    def _image_tokens(self, depth_m: Tensor) -> Tensor:
+        """I_e: (B, 1, d_model) from CLIP's pooled output, or (B, 1 + patches, d_model) with ``image_tokens=patches``."""
+        out = self.image_encoder(pixel_values=self._depth_to_clip(depth_m))
+        if self.config.image_tokens == "pooled":
+            return self.image_projection(out.pooler_output).unsqueeze(1)
+        hidden = self.image_encoder.vision_model.post_layernorm(out.last_hidden_state)
+        return self.image_projection(hidden)
+
+    def _encoder_inputs(
+        self, instructions: list[str], depth_m: Tensor, tactile: Tensor | None
+    ) -> tuple[Tensor, Tensor]:
+        """Embeds (Lambda_e, T_e, I_e, </s>) per sample, right-padded.
+
+        Returns:
+            inputs_embeds (B, L, d_model) and attention_mask (B, L), L = longest instruction + 2 or 3.
+        """
+        device = self.device
+        words, lengths = self._language_tokens(instructions)  # (B, width, d), (B,)
+        width = words.shape[1]
+        embed = self.t5.get_input_embeddings()
+
+        image = self._image_tokens(depth_m.to(device))  # (B, n_image, d)
+        extra = [*image.unbind(1), embed(torch.full_like(lengths, self.tokenizer.eos_token_id))]
+        if self.tactile_embedding is not None:
+            extra.insert(0, self.tactile_embedding(tactile.to(device).long()))
+        # Scatter the per-sample tokens right after each instruction: position length + k holds extra[k].
+        b, d = words.shape[0], words.shape[-1]
+        total = width + len(extra)
+        pos = torch.arange(total, device=device).unsqueeze(0)  # (1, total)
+        out = torch.cat([words, words.new_zeros(b, len(extra), d)], dim=1)
+        out = out * (pos < lengths.unsqueeze(1)).unsqueeze(-1)
+        for k, vec in enumerate(extra):
+            at = (pos == (lengths + k).unsqueeze(1)).unsqueeze(-1)
+            out = torch.where(at, vec.unsqueeze(1), out)
+        mask = (pos < (lengths + len(extra)).unsqueeze(1)).long()
+        return out, mask
+
+    def _language_tokens(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
+        """Lambda_e: (B, width, d_model) instruction tokens, right-padded, and their (B,) lengths.
+
+        ``tiny`` / T5: T5's input embeddings of the instruction's tokens. ``minilm``: the frozen MiniLM's
+        mean-pooled sentence embedding and last-layer token states, each projected to ``d_model`` (in
+        training, words are first masked with probability ``lm_word_dropout``).
+        """
+        device = self.device
+        if self.language_model is not None:
+            texts = instructions
+            if self.training and self.config.lm_word_dropout > 0:
+                from erra_hub.policies.erra_coarse.language_model import mask_words
+
+                texts = [mask_words(t, self.config.lm_word_dropout) for t in instructions]
+            states, lengths = self.language_model.encode(texts)
+            return self.language_projection(states.to(device)), lengths.to(device)
+        ids = self.tokenizer(instructions, add_special_tokens=False)["input_ids"]
+        limit = self.config.max_instruction_tokens
+        if any(len(x) > limit for x in ids):
+            warnings.warn(
+                f"instruction longer than max_instruction_tokens={limit} tokens; truncated", stacklevel=4
+            )
+            ids = [x[:limit] for x in ids]
+        lengths = torch.tensor([len(x) for x in ids], device=device)
+        width = max(1, int(lengths.max()))
+        pad = self.tokenizer.pad_token_id
+        padded = torch.tensor([x + [pad] * (width - len(x)) for x in ids], device=device)
+        return self.t5.get_input_embeddings()(padded), lengths
+
+    def _tokenize_targets(self, targets: list[str]) -> Tensor:
+        limit = self.config.max_target_tokens
+        ids = self.tokenizer(targets, add_special_tokens=True)["input_ids"]
+        if any(len(x) > limit for x in ids):
+            warnings.warn(f"label longer than max_target_tokens={limit} tokens; truncated", stacklevel=3)
+            ids = [x[:limit] for x in ids]
+        width = max(len(x) for x in ids)
+        return torch.tensor([x + [-100] * (width - len(x)) for x in ids], device=self.device)
+
+    def grammar(self) -> GrammarConstraint:
+        if self._grammar is None:
+            self._grammar = GrammarConstraint(
+                tokenizer=self.tokenizer,
+                plan_mode=self.config.plan_mode,
+                max_new_tokens=self.config.max_target_tokens,
+                decoder_start_token_id=self.t5.get_base_model().config.decoder_start_token_id,
+            )
+        return self._grammar
+
+    def generate(
+        self, instructions: list[str], depth_m: Tensor, tactile: Tensor | None, constrained: bool | None
+    ) -> list[str]:
+        constrained = self.config.constrained_decoding if constrained is None else constrained
+        embeds, mask = self._encoder_inputs(instructions, depth_m, tactile)
+        encoder_outputs = self.t5.get_base_model().get_encoder()(inputs_embeds=embeds, attention_mask=mask)
+        ids = self.greedy_decode(encoder_outputs, mask, constrained)
+        texts = self.tokenizer.batch_decode(ids, skip_special_tokens=True)
+        return [canonical_text(t, self.config.plan_mode) for t in texts]
+
+    @torch.inference_mode()
+    def greedy_decode(self, encoder_outputs: Any, attention_mask: Tensor, constrained: bool) -> Tensor:
+        """Greedy decoding with peft's soft prompts; the same tokens as ``self.t5.generate`` (tested).
+
+        Does what ``PeftModelForSeq2SeqLM.generate`` does for prefix tuning (the prompt's key/value cache from
+        ``get_prompt`` at the first step, then T5's own KV cache) without ``generate``'s per-call set-up,
+        which costs more than the whole decision for the tiny model on CPU. With ``constrained``, tokens
+        outside the action-language grammar get -inf before the argmax (``prefix_allowed_tokens_fn``'s rule).
+
+        Args:
+            encoder_outputs: the T5 encoder's output on (Lambda_e, T_e, I_e, </s>), (B, L, d_model).
+            attention_mask: (B, L) encoder mask.
+            constrained: restrict to the grammar.
+
+        Returns:
+            (B, n) generated ids (after the decoder start token), rows padded after their eos.
+        """
+        base = self.t5.get_base_model()
+        b = attention_mask.shape[0]
+        eos, pad = self.tokenizer.eos_token_id, self.tokenizer.pad_token_id
+        grammar = self.grammar() if constrained else None
+        tokens = torch.full((b, 1), base.config.decoder_start_token_id, dtype=torch.long, device=self.device)
+        finished = torch.zeros(b, dtype=torch.bool, device=self.device)
+        cache = self.t5.get_prompt(b)  # EncoderDecoderCache: the prefix in every decoder self-attention layer
+        for _ in range(self.config.max_target_tokens):
+            out = base(
+                encoder_outputs=encoder_outputs,
+                attention_mask=attention_mask,
+                decoder_input_ids=tokens[:, -1:],
+                past_key_values=cache,
+                use_cache=True,
+            )
+            cache = out.past_key_values
+            logits = out.logits[:, -1].float()
+            if grammar is not None:
+                allowed = torch.full_like(logits, float("-inf"))
+                for i in range(b):
+                    allowed[i, grammar.allowed(i, tokens[i].tolist())] = 0.0
+                logits = logits + allowed
+            nxt = torch.where(finished, torch.full_like(finished, pad, dtype=torch.long), logits.argmax(-1))
+            tokens = torch.cat([tokens, nxt[:, None]], dim=1)
+            finished |= nxt == eos
+            if bool(finished.all()):
+                break
+        return tokens[:, 1:]
 
 
 class ErraCoarsePolicy(PreTrainedPolicy):
@@ -218,46 +487,30 @@ class ErraCoarsePolicy(PreTrainedPolicy):
                 f"plan_mode={config.plan_mode!r} trains on the string feature {config.label_key!r}, which the "
                 f"dataset {getattr(dataset_meta, 'repo_id', '')!r} does not have"
             )
-        from peft import PrefixTuningConfig, TaskType, get_peft_model
-
         assets = Path(assets_dir) if assets_dir is not None else None
-        self.tokenizer = _load_tokenizer(config, assets, _dataset_instructions(dataset_meta))
-        t5 = _load_t5(config, assets, self.tokenizer)
-        d_model = t5.config.d_model
-        prefix = PrefixTuningConfig(
-            task_type=TaskType.SEQ_2_SEQ_LM,
-            num_virtual_tokens=config.num_virtual_tokens,
-            prefix_projection=True,  # Embedding -> Linear -> Tanh -> Linear: the paper's 2-layer MLP
-            encoder_hidden_size=config.prefix_hidden_size,
-            # peft would derive the key/value width from d_model; T5 v1.1 small (flan-t5-small, t5-small-lm-adapt)
-            # has num_heads * d_kv = 384 != d_model = 512, so give the attention shape explicitly.
-            num_layers=t5.config.num_decoder_layers,
-            num_attention_heads=t5.config.num_heads,
-            token_dim=t5.config.num_heads * t5.config.d_kv,
-        )
-        self.t5 = get_peft_model(t5, prefix)  # freezes every T5 weight, adds the trainable prompt encoder
-        self.image_encoder = _load_clip_vision(config, assets)
-        self.image_projection = nn.Linear(self.image_encoder.config.hidden_size, d_model)
-        self.tactile_embedding = nn.Embedding(2, d_model) if config.use_tactile else None
-        self.heightmap = HeightmapProjector() if config.depth_input == "heightmap" else None
-        self.height_projector = HeightmapProjector() if config.depth_input == "height" else None
-        self.register_buffer("clip_mean", torch.tensor(CLIP_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("clip_std", torch.tensor(CLIP_STD).view(1, 3, 1, 1), persistent=False)
-
-        self.t5.get_base_model().requires_grad_(config.train_backbone)
-        self.image_encoder.requires_grad_(config.train_image_encoder)
-        self._grammar: GrammarConstraint | None = None
+        self.model = ErraCoarse(config, assets, _dataset_instructions(dataset_meta))
         self.to(config.device)
+
+    @property
+    def tokenizer(self):
+        """The tokenizer of the planner's outputs (and, for ``tiny`` / T5, of its instructions)."""
+        return self.model.tokenizer
 
     # ----------------------------------------------------------------------------- save / load
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
         super()._save_pretrained(save_directory, state_dict=state_dict)
-        self.tokenizer.save_pretrained(str(save_directory / TOKENIZER_DIR))
-        self.t5.get_base_model().config.to_json_file(
+        self.model.tokenizer.save_pretrained(str(save_directory / TOKENIZER_DIR))
+        self.model.t5.get_base_model().config.to_json_file(
             str(_mkdir(save_directory / T5_CONFIG_DIR) / "config.json")
         )
-        self.image_encoder.config.to_json_file(str(_mkdir(save_directory / CLIP_CONFIG_DIR) / "config.json"))
+        self.model.image_encoder.config.to_json_file(
+            str(_mkdir(save_directory / CLIP_CONFIG_DIR) / "config.json")
+        )
+        if self.model.language_model is not None:  # its weights are in model.safetensors
+            folder = _mkdir(save_directory / LANGUAGE_MODEL_DIR)
+            self.model.language_model.model.config.to_json_file(str(folder / "config.json"))
+            self.model.language_model.tokenizer.save_pretrained(str(folder))
 
     @classmethod
     def from_pretrained(
@@ -319,6 +572,23 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             **kwargs,
         )
 
+    @classmethod
+    def _load_as_safetensor(cls, model: T, model_file: str, map_location: str, strict: bool) -> T:
+        """LeRobot's loader; a checkpoint written before the network moved under ``model.`` (keys
+        ``t5.*``, ``image_encoder.*``, ... at the top level) is renamed on the fly and loads unchanged."""
+        from safetensors import safe_open
+
+        with safe_open(model_file, "pt") as f:
+            keys = list(f.keys())
+        if not keys or any(k.startswith(NETWORK_PREFIX) for k in keys):
+            return super()._load_as_safetensor(model, model_file, map_location, strict)
+        from safetensors.torch import load_file, save_file
+
+        with tempfile.TemporaryDirectory() as tmp:
+            renamed = os.path.join(tmp, "model.safetensors")
+            save_file({NETWORK_PREFIX + k: v for k, v in load_file(model_file).items()}, renamed)
+            return super()._load_as_safetensor(model, renamed, map_location, strict)
+
     # ----------------------------------------------------------------------------- LeRobot API
 
     def get_optim_params(self) -> list[nn.Parameter]:
@@ -344,29 +614,18 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             )
         instructions, depth_m, tactile = self._inputs_from_batch(batch)
         targets = _as_text_list(batch[self.config.label_key], self.config.label_key, len(instructions))
-        embeds, mask = self._encoder_inputs(instructions, depth_m, tactile)
-        labels = self._tokenize_targets(targets)
-        out = self.t5(inputs_embeds=embeds, attention_mask=mask, labels=labels)
-        valid = labels != -100
-        token_loss = F.cross_entropy(out.logits.transpose(1, 2), labels, ignore_index=-100, reduction="none")
-        per_sample = (token_loss * valid).sum(1) / valid.sum(1).clamp(min=1)
-        with torch.no_grad():
-            hit = (out.logits.argmax(-1) == labels) | ~valid
-            info = {
-                "token_accuracy": float(hit[valid].float().mean()) if valid.any() else 0.0,
-                "sequence_accuracy": float(hit.all(1).float().mean()),
-            }
+        loss, per_sample, info = self.model.loss(instructions, depth_m, tactile, targets)
         if reduction == "none":
             return per_sample, info
         if reduction != "mean":
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
-        return out.loss, info
+        return loss, info
 
     @torch.inference_mode()
     def generate_text_batch(self, batch: dict[str, Any], constrained: bool | None = None) -> list[str]:
         """The decoded step (``next_step``) or plan (``infer_all``) for each sample of a LeRobot batch."""
         instructions, depth_m, tactile = self._inputs_from_batch(batch)
-        return self._generate(instructions, depth_m, tactile, constrained)
+        return self.model.generate(instructions, depth_m, tactile, constrained)
 
     def supports_text_generation(self) -> bool:
         return True
@@ -456,13 +715,13 @@ class ErraCoarsePolicy(PreTrainedPolicy):
             if tactile is None:
                 raise ValueError("tactile is required (shape (B,) of 0/1) when use_tactile=True")
             tac = _check_tactile(tactile, len(instructions))
-        return self._generate(instructions, depth_m, tac, constrained)
+        return self.model.generate(instructions, depth_m, tac, constrained)
 
     # ----------------------------------------------------------------------------- internals
 
     @property
     def device(self) -> torch.device:
-        return self.image_projection.weight.device
+        return self.model.device
 
     def _inputs_from_batch(self, batch: dict[str, Any]) -> tuple[list[str], Tensor, Tensor | None]:
         if TASK_KEY not in batch:
@@ -482,157 +741,6 @@ class ErraCoarsePolicy(PreTrainedPolicy):
                 )
             tactile = _check_tactile(batch[OBS_STATE], len(instructions))
         return instructions, depth_m, tactile
-
-    def _depth_to_clip(self, depth_m: Tensor) -> Tensor:
-        """(B, 1, H, W) metres -> (B, 3, S, S) CLIP-normalised pixels (see module docstring)."""
-        if self.heightmap is not None:
-            x = (self.heightmap(depth_m) * HEIGHTMAP_UNIT_M / self.config.heightmap_max_m).clamp(0.0, 1.0)
-        else:
-            if self.config.depth_input == "height":
-                x = (self._heights(depth_m) / self.config.heightmap_max_m).clamp(0.0, 1.0)
-            else:
-                lo, hi = self.config.depth_min_m, self.config.depth_max_m
-                x = (hi - depth_m.clamp(lo, hi)) / (hi - lo)
-            if self.config.image_crop is not None:
-                h, w = x.shape[-2:]
-                top, left, height, width = self.config.image_crop
-                r0, c0 = round(top * h), round(left * w)
-                x = x[..., r0 : r0 + max(1, round(height * h)), c0 : c0 + max(1, round(width * w))]
-        size = self.image_encoder.config.image_size
-        x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
-        k = self.config.augment_shift_px
-        if self.training and k > 0:  # random translation, one offset per image
-            padded = F.pad(x, (k, k, k, k), mode="replicate")
-            off = torch.randint(0, 2 * k + 1, (x.shape[0], 2)).tolist()
-            x = torch.stack([padded[i, :, a : a + size, b : b + size] for i, (a, b) in enumerate(off)])
-        return (x.expand(-1, 3, -1, -1) - self.clip_mean) / self.clip_std
-
-    def _heights(self, depth_m: Tensor) -> Tensor:
-        """(B, 1, H, W) depth metres -> each pixel's height above the table in metres (nominal camera)."""
-        ray_z = self.height_projector.rays(*depth_m.shape[-2:], depth_m.device)[2]
-        return self.height_projector.cam2world[2, 3] + depth_m * ray_z
-
-    def _image_tokens(self, depth_m: Tensor) -> Tensor:
-        """I_e: (B, 1, d_model) from CLIP's pooled output, or (B, 1 + patches, d_model) with ``image_tokens=patches``."""
-        out = self.image_encoder(pixel_values=self._depth_to_clip(depth_m))
-        if self.config.image_tokens == "pooled":
-            return self.image_projection(out.pooler_output).unsqueeze(1)
-        hidden = self.image_encoder.vision_model.post_layernorm(out.last_hidden_state)
-        return self.image_projection(hidden)
-
-    def _encoder_inputs(
-        self, instructions: list[str], depth_m: Tensor, tactile: Tensor | None
-    ) -> tuple[Tensor, Tensor]:
-        """Embeds (Lambda_e, T_e, I_e, </s>) per sample, right-padded.
-
-        Returns:
-            inputs_embeds (B, L, d_model) and attention_mask (B, L), L = longest instruction + 2 or 3.
-        """
-        device = self.device
-        ids = self.tokenizer(instructions, add_special_tokens=False)["input_ids"]
-        limit = self.config.max_instruction_tokens
-        if any(len(x) > limit for x in ids):
-            warnings.warn(
-                f"instruction longer than max_instruction_tokens={limit} tokens; truncated", stacklevel=3
-            )
-            ids = [x[:limit] for x in ids]
-        lengths = torch.tensor([len(x) for x in ids], device=device)
-        width = max(1, int(lengths.max()))
-        pad = self.tokenizer.pad_token_id
-        padded = torch.tensor([x + [pad] * (width - len(x)) for x in ids], device=device)
-        embed = self.t5.get_input_embeddings()
-        words = embed(padded)  # (B, width, d)
-
-        image = self._image_tokens(depth_m.to(device))  # (B, n_image, d)
-        extra = [*image.unbind(1), embed(torch.full_like(lengths, self.tokenizer.eos_token_id))]
-        if self.tactile_embedding is not None:
-            extra.insert(0, self.tactile_embedding(tactile.to(device).long()))
-        # Scatter the per-sample tokens right after each instruction: position length + k holds extra[k].
-        b, d = words.shape[0], words.shape[-1]
-        total = width + len(extra)
-        pos = torch.arange(total, device=device).unsqueeze(0)  # (1, total)
-        out = torch.cat([words, words.new_zeros(b, len(extra), d)], dim=1)
-        out = out * (pos < lengths.unsqueeze(1)).unsqueeze(-1)
-        for k, vec in enumerate(extra):
-            at = (pos == (lengths + k).unsqueeze(1)).unsqueeze(-1)
-            out = torch.where(at, vec.unsqueeze(1), out)
-        mask = (pos < (lengths + len(extra)).unsqueeze(1)).long()
-        return out, mask
-
-    def _tokenize_targets(self, targets: list[str]) -> Tensor:
-        limit = self.config.max_target_tokens
-        ids = self.tokenizer(targets, add_special_tokens=True)["input_ids"]
-        if any(len(x) > limit for x in ids):
-            warnings.warn(f"label longer than max_target_tokens={limit} tokens; truncated", stacklevel=3)
-            ids = [x[:limit] for x in ids]
-        width = max(len(x) for x in ids)
-        return torch.tensor([x + [-100] * (width - len(x)) for x in ids], device=self.device)
-
-    def grammar(self) -> GrammarConstraint:
-        if self._grammar is None:
-            self._grammar = GrammarConstraint(
-                tokenizer=self.tokenizer,
-                plan_mode=self.config.plan_mode,
-                max_new_tokens=self.config.max_target_tokens,
-                decoder_start_token_id=self.t5.get_base_model().config.decoder_start_token_id,
-            )
-        return self._grammar
-
-    def _generate(
-        self, instructions: list[str], depth_m: Tensor, tactile: Tensor | None, constrained: bool | None
-    ) -> list[str]:
-        constrained = self.config.constrained_decoding if constrained is None else constrained
-        embeds, mask = self._encoder_inputs(instructions, depth_m, tactile)
-        encoder_outputs = self.t5.get_base_model().get_encoder()(inputs_embeds=embeds, attention_mask=mask)
-        ids = self.greedy_decode(encoder_outputs, mask, constrained)
-        texts = self.tokenizer.batch_decode(ids, skip_special_tokens=True)
-        return [canonical_text(t, self.config.plan_mode) for t in texts]
-
-    @torch.inference_mode()
-    def greedy_decode(self, encoder_outputs: Any, attention_mask: Tensor, constrained: bool) -> Tensor:
-        """Greedy decoding with peft's soft prompts; the same tokens as ``self.t5.generate`` (tested).
-
-        Does what ``PeftModelForSeq2SeqLM.generate`` does for prefix tuning (the prompt's key/value cache from
-        ``get_prompt`` at the first step, then T5's own KV cache) without ``generate``'s per-call set-up,
-        which costs more than the whole decision for the tiny model on CPU. With ``constrained``, tokens
-        outside the action-language grammar get -inf before the argmax (``prefix_allowed_tokens_fn``'s rule).
-
-        Args:
-            encoder_outputs: the T5 encoder's output on (Lambda_e, T_e, I_e, </s>), (B, L, d_model).
-            attention_mask: (B, L) encoder mask.
-            constrained: restrict to the grammar.
-
-        Returns:
-            (B, n) generated ids (after the decoder start token), rows padded after their eos.
-        """
-        base = self.t5.get_base_model()
-        b = attention_mask.shape[0]
-        eos, pad = self.tokenizer.eos_token_id, self.tokenizer.pad_token_id
-        grammar = self.grammar() if constrained else None
-        tokens = torch.full((b, 1), base.config.decoder_start_token_id, dtype=torch.long, device=self.device)
-        finished = torch.zeros(b, dtype=torch.bool, device=self.device)
-        cache = self.t5.get_prompt(b)  # EncoderDecoderCache: the prefix in every decoder self-attention layer
-        for _ in range(self.config.max_target_tokens):
-            out = base(
-                encoder_outputs=encoder_outputs,
-                attention_mask=attention_mask,
-                decoder_input_ids=tokens[:, -1:],
-                past_key_values=cache,
-                use_cache=True,
-            )
-            cache = out.past_key_values
-            logits = out.logits[:, -1].float()
-            if grammar is not None:
-                allowed = torch.full_like(logits, float("-inf"))
-                for i in range(b):
-                    allowed[i, grammar.allowed(i, tokens[i].tolist())] = 0.0
-                logits = logits + allowed
-            nxt = torch.where(finished, torch.full_like(finished, pad, dtype=torch.long), logits.argmax(-1))
-            tokens = torch.cat([tokens, nxt[:, None]], dim=1)
-            finished |= nxt == eos
-            if bool(finished.all()):
-                break
-        return tokens[:, 1:]
 
 
 # --------------------------------------------------------------------------------- input checks

@@ -1,0 +1,36 @@
+"""Shared helpers of the ``erra_coarse`` tests (batches of synthetic frames, configs, depth)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
+from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
+
+INPUTS = {
+    DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, 240, 320)),
+    STATE_KEY: PolicyFeature(FeatureType.STATE, (1,)),
+}
+
+
+def tiny_config(**kwargs) -> ErraCoarseConfig:
+    return ErraCoarseConfig(
+        device="cpu", backbone="tiny", image_encoder="tiny", input_features=dict(INPUTS), **kwargs
+    )
+
+
+def batch_of(frames) -> dict:
+    """A LeRobot-style batch (depth in mm, as ``lerobot-train`` reads it by default)."""
+    return {
+        "task": [f.instruction for f in frames],
+        DEPTH_KEY: torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None] * 1000.0,
+        STATE_KEY: torch.tensor([[float(f.tactile)] for f in frames]),
+        NEXT_STEP_KEY: [f.next_step for f in frames],
+        PLAN_KEY: [f.remaining_plan for f in frames],
+    }
+
+
+def random_depth(b: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(0.5, 1.3, (b, 240, 320)).astype(np.float32)
