@@ -32,7 +32,13 @@ MICRO = {
         },
     },
     "push": {"coarse_repo_id": "lab/erra-coarse", "fine_repo_id": "lab/erra-fine"},
-    "evaluate": {"trials_per_task": 1, "tasks": "grasp_round,open_drawer", "workers": 1},
+    "evaluate": {
+        "trials_per_task": 1,
+        "tasks": "grasp_round,open_drawer",
+        "workers": 1,
+        "extra": [{"name": "unseen", "split": "unseen_verb_noun", "plan-only": True}],
+    },
+    "targets": {"plan_success": 0.0, "unseen.plan_success": 0.0},
 }
 
 
@@ -57,7 +63,25 @@ def test_shipped_recipes_load():
     for name in ("quickstart", "paper", "ablation_no_touch", "infer_all"):
         r = load_recipe(f"recipes/{name}.yaml")
         assert r.name == name
-    assert load_recipe("recipes/quickstart.yaml").targets == {"plan_success": 0.85, "task_success": 0.5}
+    assert load_recipe("recipes/quickstart.yaml").targets == {
+        "plan_success": 0.9,
+        "task_success": 0.5,
+        "unseen_verb_noun.plan_success": 0.5,
+    }
+
+
+@pytest.mark.parametrize(
+    "targets, match",
+    [
+        ({"plan": 0.5}, "metric must be plan_success or task_success"),
+        ({"nowhere.plan_success": 0.5}, "names no evaluate.extra run"),
+    ],
+)
+def test_targets_must_name_a_metric_of_a_run(tmp_path, targets, match):
+    path = tmp_path / "r.yaml"
+    path.write_text(yaml.safe_dump({**MICRO, "targets": targets}))
+    with pytest.raises(ValueError, match=match):
+        load_recipe(path)
 
 
 def test_micro_recipe_end_to_end_offline(tmp_path, monkeypatch):
@@ -77,6 +101,15 @@ def test_micro_recipe_end_to_end_offline(tmp_path, monkeypatch):
     report = json.loads((tmp_path / "out" / "eval" / "report.json").read_text())
     assert set(report["tasks"]) == {"grasp_round", "open_drawer"}
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    # The extra evaluation ran plan-only on the unseen split, and its target was read from its own report.
+    unseen = json.loads((tmp_path / "out" / "eval" / "unseen" / "report.json").read_text())
+    assert unseen["split"] == "unseen_verb_noun" and unseen["plan_only"]
+    assert unseen["families"]["total"]["task_success"] is None
+    assert summary["measured"] == {
+        "plan_success": report["families"]["total"]["plan_success"],
+        "unseen.plan_success": unseen["families"]["total"]["plan_success"],
+    }
+    assert summary["targets_met"]
     assert set(summary["stage_seconds"]) >= {"generate", "train_coarse", "train_fine", "push", "evaluate"}
     # The two trainings ran side by side (parallel_training defaults to true), and the total counts them once.
     coarse, fine = (
