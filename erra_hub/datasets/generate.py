@@ -69,7 +69,7 @@ class GenerateConfig:
     episodes_per_part: int = 20  # the unit of work and of crash recovery
     resume: bool = False  # continue an interrupted run (or merge finished shards)
     overwrite: bool = False  # delete an existing output of erra-generate first
-    progress: bool = True  # a tqdm bar with episodes/s and the ETA
+    progress: bool = True  # episodes/s and the ETA: a bar on a terminal, plain lines in a log
 
     def __post_init__(self):
         if self.dataset not in DATASET_CHOICES:
@@ -304,19 +304,12 @@ def peak_rss_mb() -> float:
 
 
 class _Progress:
-    def __init__(self, total: int, initial: int, desc: str, enabled: bool):
-        from tqdm import tqdm
+    """Episodes done, with the pairs, frames and success rate so far (``erra_hub.progress``)."""
 
-        self.bar = tqdm(
-            total=total,
-            initial=initial,
-            desc=desc,
-            unit="ep",
-            dynamic_ncols=True,
-            disable=not enabled,
-            smoothing=0.05,
-            mininterval=0.5,
-        )
+    def __init__(self, total: int, initial: int, desc: str, enabled: bool):
+        from erra_hub.progress import Progress
+
+        self.bar = Progress(total, desc, unit="ep", initial=initial, enabled=enabled)
         self.pairs = self.frames = self.ok = self.n = 0
 
     def episode(self, msg) -> None:
@@ -324,9 +317,7 @@ class _Progress:
         self.pairs += msg.pairs
         self.frames += msg.frames
         self.ok += msg.success
-        self.bar.set_postfix(
-            pairs=self.pairs, frames=self.frames, ok=f"{100 * self.ok / self.n:.0f}%", refresh=False
-        )
+        self.bar.set_postfix(pairs=self.pairs, frames=self.frames, ok=f"{100 * self.ok / self.n:.0f}%")
         self.bar.update()
 
     def close(self) -> None:

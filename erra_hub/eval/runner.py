@@ -12,11 +12,11 @@ from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from tqdm import tqdm
 
 from erra_hub.eval.instructions import SPLITS, InstructionFile
 from erra_hub.eval.perturbations import PERTURBATIONS, HumanAdd
 from erra_hub.eval.report import build_report, write_report
+from erra_hub.progress import Progress
 from erra_hub.seeds import episode_seed
 from erra_hub.tasks import FAMILIES
 
@@ -241,13 +241,8 @@ def evaluate(cfg: EvalConfig) -> dict:
         if not items:
             raise ValueError("human_add applies to tasks with trash or round objects; none selected")
     todo = [it for it in items if it not in done]
-    bar = tqdm(
-        total=len(items),
-        initial=len(items) - len(todo),
-        desc=f"eval {cfg.agent}",
-        unit="trial",
-        dynamic_ncols=True,
-    )
+    bar = Progress(len(items), f"eval {cfg.agent}", unit="trial", initial=len(items) - len(todo))
+    ran: list[dict] = []  # this run's trials, for the success rates shown with the progress
     with ledger.open("a") as f:
 
         def record(row: dict) -> None:
@@ -255,6 +250,11 @@ def evaluate(cfg: EvalConfig) -> dict:
             f.write(json.dumps(row) + "\n")
             f.flush()
             os.fsync(f.fileno())
+            ran.append(row)
+            bar.set_postfix(
+                plan=f"{100 * sum(r['plan_success'] for r in ran) / len(ran):.0f}%",
+                task=f"{100 * sum(r['task_success'] for r in ran) / len(ran):.0f}%",
+            )
             bar.update()
 
         if cfg.workers == 1:

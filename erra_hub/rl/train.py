@@ -46,11 +46,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
-from tqdm import tqdm
 
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 from erra_hub.policies.erra_fine.processor_erra_fine import make_erra_fine_pre_post_processors
+from erra_hub.progress import Progress
 from erra_hub.rl.sb3_policy import ErraFineActorCriticPolicy
 from erra_hub.rl.vec_env import GroupedSubprocVecEnv
 from erra_hub.rl.vec_obs import VecErraFineObservation
@@ -171,14 +171,14 @@ def _skill_tag(text: str) -> str:
 
 
 class ErraFineCallback(BaseCallback):
-    """Progress bar (env-steps/s, success rate), per-skill success scalars and periodic checkpoints."""
+    """Progress (env-steps/s, ETA, success; ``erra_hub.progress``), per-skill success, periodic checkpoints."""
 
     def __init__(self, run: FinePPORun):
         super().__init__()
         self.run = run
         self.successes: deque[float] = deque(maxlen=100)
         self.per_skill: dict[str, deque[float]] = {}
-        self.bar: tqdm | None = None
+        self.bar: Progress | None = None
         self._t0 = 0.0
         self._steps0 = 0
         self._next_save = 0
@@ -198,8 +198,8 @@ class ErraFineCallback(BaseCallback):
             (self.num_timesteps // cfg.save_freq + 1) * cfg.save_freq if cfg.save_freq > 0 else -1
         )
         if cfg.progress:
-            self.bar = tqdm(
-                total=cfg.total_steps, initial=self.num_timesteps, unit="step", dynamic_ncols=True
+            self.bar = Progress(
+                max(cfg.total_steps, self.num_timesteps), "ppo", unit="step", initial=self.num_timesteps
             )
 
     def _on_step(self) -> bool:
@@ -214,9 +214,7 @@ class ErraFineCallback(BaseCallback):
             self.bar.update(self.training_env.num_envs)
             if self.n_calls % 8 == 0:
                 self.bar.set_postfix(
-                    steps_per_s=f"{self.steps_per_s():.1f}",
                     success=f"{np.mean(self.successes):.2f}" if self.successes else "-",
-                    refresh=False,
                 )
         return True
 

@@ -16,8 +16,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from tqdm import tqdm
 
+from erra_hub.progress import Progress
 from erra_hub.seeds import episode_seed
 from erra_hub.tasks import FAMILIES, resolve_task_ids
 
@@ -106,16 +106,18 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.episodes_per_task)
     ]
     rows: list[dict] = []
-    bar = tqdm(total=len(items), desc="oracle episodes", unit="ep", dynamic_ncols=True)
+    bar = Progress(len(items), "oracle episodes", unit="ep")
     if args.workers == 1:
         _init_worker()
         for item in items:
             rows.append(_run(item))
+            bar.set_postfix(ok=f"{100 * sum(r['success'] for r in rows) / len(rows):.0f}%")
             bar.update()
     else:
         with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker) as pool:
             for row in pool.imap_unordered(_run, items, chunksize=1):
                 rows.append(row)
+                bar.set_postfix(ok=f"{100 * sum(r['success'] for r in rows) / len(rows):.0f}%")
                 bar.update()
     bar.close()
     report = summarise(rows)
