@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: quickstart test install lint bench clean oracle
+.PHONY: quickstart test install lint bench clean oracle viewer-check readme-images
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,16 @@ quickstart: $(STAMP)
 
 oracle: $(STAMP)
 	HF_HUB_OFFLINE=1 $(BIN)/erra-oracle --tasks all --episodes-per-task 100 --workers 2 --out outputs/oracle_100.json
+
+# An episode in Rerun's web viewer, in headless Chromium, checked from a screenshot (not part of
+# `make test`: it needs Chromium, which it apt-get installs when run as root). Exit 2: a tool is missing.
+viewer-check: $(STAMP)
+	$(BIN)/python -c "import websocket" 2>/dev/null || $(BIN)/pip install --quiet -e ".[viewer]"
+	HF_HUB_OFFLINE=1 $(BIN)/python -m erra_hub.viz.viewer_check --install --out outputs/viewer_check $(ARGS)
+
+# The README's pictures under docs/images/ (the viewer screenshot needs `make viewer-check`'s tools).
+readme-images: viewer-check
+	HF_HUB_OFFLINE=1 $(BIN)/python docs/readme_images.py --viewer-shot outputs/viewer_check/viewer.png
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py

@@ -38,21 +38,20 @@ def test_lines_in_a_file_carry_done_total_rate_and_eta():
     assert p.mode == "lines"  # a StringIO is not a terminal
     clock.t += 2.0
     p.update()  # first item: a line with the first ETA
-    for _ in range(3):  # 8 s later, within the 30 s interval: no line
+    for _ in range(3):  # 6 s later, within the 30 s interval: no line
         clock.t += 2.0
         p.update()
     clock.t += 30.0
     p.set_postfix(ok="100%")
-    p.update()  # 5 done after 40 s, 30 s after the previous line
+    p.update()  # 5 done after 38 s, 36 s after the previous line
     p.close()
     lines = _lines(out)
     assert lines[0] == f"{LINE_PREFIX} eval erra: 0/10 trial (0.0%) | 0 trial/s | elapsed 0:00 | ETA ?"
     assert lines[1] == f"{LINE_PREFIX} eval erra: 1/10 trial (10.0%) | 0.5 trial/s | elapsed 0:02 | ETA 0:18"
     assert lines[2] == (
-        f"{LINE_PREFIX} eval erra: 5/10 trial (50.0%) | 0.125 trial/s | elapsed 0:40 | ETA 0:40 | ok=100%"
+        f"{LINE_PREFIX} eval erra: 5/10 trial (50.0%) | 0.132 trial/s | elapsed 0:38 | ETA 0:38 | ok=100%"
     )
-    assert lines[3].startswith(f"{LINE_PREFIX} eval erra: 5/10 trial")  # close: the final state
-    assert len(lines) == 4
+    assert len(lines) == 3  # close adds no line: the last one already shows this state
 
 
 def test_the_last_item_prints_and_close_does_not_repeat_it():

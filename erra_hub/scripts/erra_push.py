@@ -2,6 +2,7 @@
 
 erra-push --policy-dir OUT/checkpoints/last/pretrained_model --repo-id lab/erra-fine [--report eval/report.json]
 erra-push --dataset-dir outputs/data/erra-coarse-pairs --repo-id lab/erra-coarse-pairs
+erra-push --env --repo-id lab/erra-sim   # the simulator as a LeRobot EnvHub repo (env.py with make_env)
 erra-push --clear lab/erra-fine --repo-type model
 ... --to-hub [--public]   # the real upload, private by default (needs a token and network)
 """
@@ -21,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy-dir", type=Path)
     src.add_argument("--dataset-dir", type=Path)
+    src.add_argument("--env", action="store_true", help="publish the simulator as a LeRobot EnvHub repo")
     src.add_argument("--clear", metavar="REPO_ID", help="remove a repo from the local hub")
     ap.add_argument("--repo-id")
     ap.add_argument("--repo-type", choices=("model", "dataset"), default="model", help="with --clear")
@@ -78,6 +80,16 @@ def main(argv: list[str] | None = None) -> int:
         if a.clear:
             removed = clear_local(a.clear, a.repo_type)
             print("removed:", *map(str, removed)) if removed else print(f"{a.clear} is not in the local hub")
+            return 0
+        if a.env:
+            from erra_hub.hub.envhub import push_env
+
+            if a.repo_id is None:
+                raise ValueError("--repo-id is required")
+            res = push_env(a.repo_id, to_hub=a.to_hub, private=not a.public)
+            out = {"repo_id": res.repo_id, "revision": res.revision, "snapshot": str(res.snapshot)}
+            out |= {"url": res.url} if res.url else {}
+            print(json.dumps(out, indent=2))
             return 0
         out = push(
             a.policy_dir, a.dataset_dir, a.repo_id, a.report, a.dataset_id, a.command, a.to_hub, a.public

@@ -40,6 +40,10 @@ ACTIONS_LOG_ENTITY = "language/actions"
 EVENTS_ENTITY = "language/events"
 PLAN_ENTITY = "plan"
 
+# The default layout: three columns (depth over plots | 3D | action language over documents).
+COLUMN_SHARES = (2, 3, 2)
+ROW_SHARES = (3, 2)  # in the first and the last column
+
 
 def default_blueprint():
     """Depth view, 3D view, tactile/events plot (with an action tab) and the action-language log."""
@@ -57,7 +61,7 @@ def default_blueprint():
                     ),
                     rrb.TimeSeriesView(name="action bins", origin=ACTION_ENTITY),
                 ),
-                row_shares=[3, 2],
+                row_shares=list(ROW_SHARES),
             ),
             rrb.Spatial3DView(name="3D (world)", origin="world"),
             rrb.Vertical(
@@ -66,9 +70,9 @@ def default_blueprint():
                     rrb.TextDocumentView(name="plan", origin=PLAN_ENTITY),
                     rrb.TextDocumentView(name="episode", origin=EPISODE_ENTITY),
                 ),
-                row_shares=[3, 2],
+                row_shares=list(ROW_SHARES),
             ),
-            column_shares=[2, 3, 2],
+            column_shares=list(COLUMN_SHARES),
         ),
         rrb.TimePanel(timeline=DECISION_TIMELINE),
         collapse_panels=False,
