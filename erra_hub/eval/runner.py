@@ -12,7 +12,6 @@ from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-
 from erra_hub.eval.instructions import SPLITS, InstructionFile
 from erra_hub.eval.perturbations import PERTURBATIONS, HumanAdd
 from erra_hub.eval.report import build_report, write_report

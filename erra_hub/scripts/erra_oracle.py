@@ -16,7 +16,6 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-
 from erra_hub.progress import Progress
 from erra_hub.seeds import episode_seed
 from erra_hub.tasks import FAMILIES, resolve_task_ids
