@@ -31,6 +31,19 @@ import yaml
 STAGES = ("generate", "train_coarse", "train_fine", "push", "evaluate", "report")
 
 
+def _check_ids(section: str, ids: dict[str, str]) -> None:
+    """Refuses invalid or colliding repo ids of one recipe section, naming the recipe key."""
+    from erra_hub.hub.push import check_repo_id
+
+    for key, repo_id in ids.items():
+        try:
+            check_repo_id(repo_id)
+        except ValueError as e:
+            raise ValueError(f"recipe key '{section}.{key}': {e}") from None
+    if len(set(ids.values())) < len(ids):
+        raise ValueError(f"recipe section {section!r} names one repo id twice: {ids}")
+
+
 @dataclass
 class GenerateStage:
     episodes_per_task: int = 300
@@ -39,6 +52,11 @@ class GenerateStage:
     seed_start: int = 0
     coarse_repo_id: str = "lab/erra-coarse-pairs"  # the ids the datasets are trained and pushed under
     rollouts_repo_id: str = "lab/erra-rollouts"
+
+    def __post_init__(self):
+        _check_ids(
+            "generate", {"coarse_repo_id": self.coarse_repo_id, "rollouts_repo_id": self.rollouts_repo_id}
+        )
 
 
 @dataclass
@@ -60,6 +78,9 @@ class PushStage:
     fine_repo_id: str = "lab/erra-fine"
     datasets: bool = True
     to_hub: bool = False
+
+    def __post_init__(self):
+        _check_ids("push", {"coarse_repo_id": self.coarse_repo_id, "fine_repo_id": self.fine_repo_id})
 
 
 @dataclass

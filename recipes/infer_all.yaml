@@ -24,7 +24,7 @@ train_fine:
     lr: 0.0001
 push:
   coarse_repo_id: lab/erra-coarse-infer-all
-  fine_repo_id: lab/erra-fine
+  fine_repo_id: lab/erra-fine-infer-all
 evaluate:
   agent: infer_all
   trials_per_task: 500

@@ -22,8 +22,8 @@ train_fine:
     total-steps: 1000000
     lr: 0.0001
 push:
-  coarse_repo_id: lab/erra-coarse
-  fine_repo_id: lab/erra-fine
+  coarse_repo_id: lab/erra-coarse-paper
+  fine_repo_id: lab/erra-fine-paper
 evaluate:
   agent: erra
   trials_per_task: 500

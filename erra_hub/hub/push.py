@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -30,10 +31,36 @@ class PushResult:
     url: str | None = None
 
 
-def _check_repo_id(repo_id: str) -> tuple[str, str]:
+# One path segment of a repo id: letters, digits, "-", "_" and "." inside, a letter or digit at both ends
+# (the Hugging Face rule). "--" is refused as well: the cache folder joins namespace and name with "--".
+_REPO_PART = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9._-]{0,94}[A-Za-z0-9])?")
+
+
+def check_repo_id(repo_id: str) -> tuple[str, str]:
+    """Validates a repo id before any path is built from it.
+
+    Args:
+        repo_id: ``namespace/name``.
+
+    Returns:
+        ``(namespace, name)``.
+
+    Raises:
+        ValueError: naming the problem, for anything but exactly one ``/`` between two plain names (no
+            ``..``, no absolute path, no backslash, no ``--``), so nothing is ever written or deleted
+            outside the hub folders.
+    """
+    if not isinstance(repo_id, str) or not repo_id:
+        raise ValueError(f"repo id must look like 'namespace/name', got {repo_id!r}")
     parts = repo_id.split("/")
-    if len(parts) != 2 or not all(parts) or any(c in repo_id for c in " \\:"):
-        raise ValueError(f"repo id must look like 'org/name', got {repo_id!r}")
+    if len(parts) != 2:
+        raise ValueError(f"repo id must look like 'namespace/name' (exactly one '/'), got {repo_id!r}")
+    for part in parts:
+        if ".." in part or "--" in part or not _REPO_PART.fullmatch(part):
+            raise ValueError(
+                f"repo id {repo_id!r}: {part!r} is not a valid name (letters, digits, '-', '_', '.'; "
+                "starting and ending with a letter or digit; no '..' or '--')"
+            )
     return parts[0], parts[1]
 
 
@@ -51,7 +78,7 @@ def lerobot_home() -> Path:
 
 
 def repo_cache_dir(repo_id: str, repo_type: str) -> Path:
-    org, name = _check_repo_id(repo_id)
+    org, name = check_repo_id(repo_id)
     return hub_cache() / f"{repo_type}s--{org}--{name}"
 
 
@@ -83,12 +110,12 @@ def push_local(
     folder: str | Path, repo_id: str, repo_type: str = "model", card: str | None = None
 ) -> PushResult:
     """Publishes ``folder`` into the local hub (HF cache layout) and returns where it went."""
+    check_repo_id(repo_id)
     folder = Path(folder)
     if repo_type not in REPO_TYPES:
         raise ValueError(f"repo_type must be one of {REPO_TYPES}, got {repo_type!r}")
     if not folder.is_dir():
         raise ValueError(f"nothing to push: {folder} is not a directory")
-    _check_repo_id(repo_id)
     if repo_type == "model" and not (folder / "config.json").exists():
         raise ValueError(
             f"{folder} is not a policy folder (no config.json); pass the pretrained_model directory"
@@ -122,7 +149,9 @@ def push_to_hub(
     """The real upload (``HfApi.upload_folder``), private by default. Needs a token and network."""
     from huggingface_hub import HfApi, get_token
 
-    if get_token() is None:
+    check_repo_id(repo_id)
+    token = get_token()
+    if token is None:
         raise ValueError(
             "no Hugging Face token found (run `huggingface-cli login` or set HF_TOKEN); the local copy is kept"
         )
@@ -139,12 +168,28 @@ def push_to_hub(
             info = api.upload_folder(
                 folder_path=str(stage), repo_id=repo_id, repo_type=repo_type, commit_message="erra-push"
             )
-    except Exception as e:  # network or permission problems; never echo the token
-        raise ValueError(f"upload of {repo_id} failed ({type(e).__name__}); the local copy is kept") from None
+    except Exception as e:  # network or permission problems: keep what went wrong, never the token
+        detail = _redact(f"{type(e).__name__}: {e}", token)
+        raise ValueError(f"upload of {repo_id} failed ({detail}); the local copy is kept") from None
     return str(getattr(info, "commit_url", None) or f"https://huggingface.co/{repo_id}")
 
 
+def _redact(text: str, token: str) -> str:
+    """``text`` with the token (and anything shaped like a Hugging Face token) replaced by ``***``."""
+    if token:
+        text = text.replace(token, "***")
+    return re.sub(r"hf_[A-Za-z0-9]{8,}", "***", text)
+
+
 def clear_local(repo_id: str, repo_type: str = "model") -> list[Path]:
+    """Removes a repo from the local hub (and, for a dataset, from ``$HF_LEROBOT_HOME``).
+
+    Raises:
+        ValueError: for an invalid repo id or repo type, before anything is deleted.
+    """
+    check_repo_id(repo_id)
+    if repo_type not in REPO_TYPES:
+        raise ValueError(f"repo_type must be one of {REPO_TYPES}, got {repo_type!r}")
     removed = []
     for path in (
         repo_cache_dir(repo_id, repo_type),

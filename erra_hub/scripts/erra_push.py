@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from erra_hub.hub.push import clear_local, push_local, push_to_hub
+from erra_hub.hub.push import check_repo_id, clear_local, push_local, push_to_hub
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,6 +45,7 @@ def push(
     """Library entry point of the CLI (used by ``erra-run``)."""
     if repo_id is None:
         raise ValueError("--repo-id is required")
+    check_repo_id(repo_id)  # before anything is rendered, written or uploaded
     card = None
     if policy_dir is not None:
         from erra_hub.hub.cards import render_model_card

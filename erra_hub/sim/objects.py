@@ -6,8 +6,10 @@ Sizes are the nominal ones; each movable object is scaled by the episode's rando
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass, field
 
@@ -411,15 +413,33 @@ def drawer_urdf() -> str:
 """
 
 
+_ASSET_DIR: dict[int, str] = {}  # process id -> that process's private asset folder
+
+
+def _private_asset_dir() -> str:
+    """A folder only this process writes to (``mkdtemp``: mode 0700, unpredictable name), removed at exit.
+
+    Keyed by process id: a forked worker makes its own instead of sharing its parent's.
+    """
+    pid = os.getpid()
+    if pid not in _ASSET_DIR:
+        path = tempfile.mkdtemp(prefix="erra_hub_assets_")
+        atexit.register(shutil.rmtree, path, ignore_errors=True)
+        _ASSET_DIR[pid] = path
+    return _ASSET_DIR[pid]
+
+
 def drawer_urdf_path() -> str:
+    """Path of the drawer's URDF, written once per process into a private temp folder.
+
+    The file is never read from a shared, predictable location: another user could have put anything there.
+    """
     text = drawer_urdf()
     digest = hashlib.sha1(text.encode()).hexdigest()[:12]
-    path = os.path.join(tempfile.gettempdir(), f"erra_hub_drawer_{digest}.urdf")
+    path = os.path.join(_private_asset_dir(), f"erra_hub_drawer_{digest}.urdf")
     if not os.path.exists(path):
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w") as f:
+        with open(path, "w") as f:
             f.write(text)
-        os.replace(tmp, path)  # atomic: concurrent workers never read a half-written file
     return path
 
 

@@ -48,7 +48,62 @@ def test_bad_pushes(tmp_path, local_hub):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="config.json"):
         push_local(tmp_path / "empty", "lab/x", "model")
-    with pytest.raises(ValueError, match="org/name"):
+    with pytest.raises(ValueError, match="namespace/name"):
         push_local(tmp_path / "empty", "no-slash", "model")
     with pytest.raises(ValueError, match="local copy is kept"):
         push_to_hub(tmp_path / "empty", "lab/x")
+
+
+@pytest.mark.parametrize(
+    "repo_id",
+    ["no-slash", "a/b/c", "/abs/name", "lab/..", "../lab", "lab/a..b", "lab/", "lab\\x", "lab/a--b", "lab/.x"]
+    + [""],
+)
+def test_bad_repo_ids_are_refused_before_anything_is_written_or_deleted(tmp_path, local_hub, repo_id):
+    from erra_hub.hub.push import check_repo_id, clear_local, push_local, push_to_hub
+    from erra_hub.scripts.erra_push import push
+
+    with pytest.raises(ValueError, match="repo id"):
+        check_repo_id(repo_id)
+    # A victim folder that a path built from "lab/.." (or an absolute id) would reach.
+    victim = tmp_path / "lerobot" / "lab"
+    victim.mkdir(parents=True)
+    (victim / "keep.txt").write_text("x")
+    for call in (
+        lambda: clear_local(repo_id, "dataset"),
+        lambda: clear_local(repo_id, "model"),
+        lambda: push_local(tmp_path, repo_id, "dataset"),
+        lambda: push_to_hub(tmp_path, repo_id),
+        lambda: push(dataset_dir=tmp_path, repo_id=repo_id),
+    ):
+        with pytest.raises(ValueError, match="repo id"):
+            call()
+    assert (victim / "keep.txt").exists() and not local_hub.exists()
+
+
+def test_good_repo_ids_pass():
+    from erra_hub.hub.push import check_repo_id
+
+    for repo_id in ("lab/erra-fine", "Org_1/erra.fine-v2", "a/b"):
+        assert check_repo_id(repo_id) == tuple(repo_id.split("/"))
+
+
+def test_upload_errors_keep_their_detail_but_not_the_token(tmp_path, monkeypatch):
+    import huggingface_hub
+
+    from erra_hub.hub.push import push_to_hub
+
+    token = "hf_SECRETsecretSECRET123"
+
+    class FailingApi:
+        def create_repo(self, *args, **kwargs):
+            raise PermissionError(f"403 Forbidden: token {token} cannot write to lab/x (ask the org admin)")
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "0")
+    monkeypatch.setattr(huggingface_hub, "get_token", lambda: token)
+    monkeypatch.setattr(huggingface_hub, "HfApi", FailingApi)
+    with pytest.raises(ValueError) as e:
+        push_to_hub(tmp_path, "lab/x")
+    msg = str(e.value)
+    assert "PermissionError" in msg and "403 Forbidden" in msg and "ask the org admin" in msg
+    assert token not in msg and "local copy is kept" in msg

@@ -53,10 +53,29 @@ def test_bad_recipes_are_refused_before_anything_runs(tmp_path):
         runner.run("train_coarse", "train_coarse")
 
 
-def test_shipped_recipes_load():
+def test_bad_repo_ids_are_refused_when_the_recipe_loads(tmp_path):
+    path = tmp_path / "r.yaml"
+    for section, key, bad in (
+        ("push", "fine_repo_id", "lab/.."),
+        ("push", "coarse_repo_id", "/etc/passwd"),
+        ("generate", "rollouts_repo_id", "lab/a/b"),
+    ):
+        path.write_text(yaml.safe_dump({**MICRO, section: {**MICRO.get(section, {}), key: bad}}))
+        with pytest.raises(ValueError, match=f"recipe key '{section}.{key}'.*repo id"):
+            load_recipe(path)
+    path.write_text(yaml.safe_dump({**MICRO, "push": {"coarse_repo_id": "lab/x", "fine_repo_id": "lab/x"}}))
+    with pytest.raises(ValueError, match="one repo id twice"):
+        load_recipe(path)
+
+
+def test_shipped_recipes_load_and_push_to_their_own_model_ids():
+    owners = {}
     for name in ("quickstart", "paper", "ablation_no_touch", "infer_all"):
         r = load_recipe(f"recipes/{name}.yaml")
         assert r.name == name
+        for repo_id in (r.push.coarse_repo_id, r.push.fine_repo_id):
+            assert repo_id not in owners, f"{name} and {owners.get(repo_id)} both push {repo_id}"
+            owners[repo_id] = name
     assert load_recipe("recipes/quickstart.yaml").targets == {"plan_success": 0.85, "task_success": 0.5}
 
 

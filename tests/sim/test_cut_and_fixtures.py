@@ -56,3 +56,19 @@ def test_object_placed_in_bin_is_in_bin(world):
     ctx, _ = run_skill(world, "Place the object into the bin")
     assert skill_succeeded(world, ctx)
     assert world.in_fixture("chips", "bin") and not world.on_table("chips")
+
+
+def test_drawer_urdf_comes_from_a_private_folder_not_a_shared_predictable_path():
+    import os
+    import stat
+    import tempfile
+
+    from erra_hub.sim.objects import drawer_urdf, drawer_urdf_path
+
+    path = drawer_urdf_path()
+    folder = os.path.dirname(path)
+    assert folder != tempfile.gettempdir() and os.path.basename(folder).startswith("erra_hub_assets_")
+    assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700
+    with open(path) as f:
+        assert f.read() == drawer_urdf()
+    assert drawer_urdf_path() == path  # written once per process
