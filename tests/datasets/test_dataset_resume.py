@@ -12,6 +12,7 @@ import sys
 import textwrap
 import time
 
+import psutil  # a dev dependency (pyproject): these tests must run, not skip
 import pytest
 from dataset_helpers import run_cli
 
@@ -57,7 +58,6 @@ def python_env() -> dict:
 
 def test_killed_worker_then_resume(tmp_path):
     """SIGKILL one of 2 worker processes mid-run: the run fails cleanly; --resume completes it."""
-    psutil = pytest.importorskip("psutil")
     root = tmp_path / "ds"
     tasks = ["grasp_knife", "clean_table"]
     cmd = [
@@ -212,7 +212,6 @@ def test_interrupted_merge_is_finished_by_resume(tmp_path, monkeypatch):
 
 def test_workers_exit_when_the_main_process_is_killed():
     """A worker whose parent died (SIGKILL of the run) exits instead of waiting on its queue forever."""
-    psutil = pytest.importorskip("psutil")
     grandchild = (
         "import sys, time; from erra_hub.datasets.generate import watch_parent; "
         "watch_parent(int(sys.argv[1]), poll_s=0.05); time.sleep(120)"
