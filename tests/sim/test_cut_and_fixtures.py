@@ -30,12 +30,32 @@ def test_held_knife_blade_cuts_the_object_into_two_halves(world):
 
 
 def test_knife_not_held_does_not_cut(world):
+    """A blade that touches the apple, its plane through the apple, cuts nothing while no hand holds it."""
+    import pybullet as p
+
+    from erra_hub.sim.objects import KNIFE_BLADE, KNIFE_BLADE_LINK
+    from erra_hub.sim.world import CUT_TRIGGER_M
+    from erra_hub.tasks.actions import Z_LEVELS, pose_to_action
+
     world.add_object("knife", "knife", (0.45, -0.1), 0.0, 1.0, key="knife")
-    world.add_object("apple", CUTTABLE, (0.6, 0.1), 0.0, 1.0, key="apple")
     world.settle()
-    ctx = start_skill(world, "Cut the apple")
-    world.execute(oracle_action(world, ctx, 0))
-    assert world.halves_of("apple") == [] and "apple" in world.objects
+    knife = world.objects["knife"].body
+    blade = np.array(p.getLinkState(knife, KNIFE_BLADE_LINK, physicsClientId=world.client)[4])
+    # The apple (radius 3.3 cm) just past the blade's tip, on the blade's plane: a held knife here would cut.
+    world.add_object(
+        "apple", CUTTABLE, (blade[0] + KNIFE_BLADE[0] / 2 + 0.034, blade[1]), 0.0, 1.0, key="apple"
+    )
+    world.settle()
+    apple = world.objects["apple"].body
+    touching = p.getClosestPoints(
+        knife, apple, CUT_TRIGGER_M, linkIndexA=KNIFE_BLADE_LINK, physicsClientId=world.client
+    )
+    assert touching and abs(world.position("apple")[1] - blade[1]) < 0.005
+    # The hand comes down on the apple, as low as a cut goes, while the knife lies on the table.
+    x, y, _ = world.position("apple")
+    result = world.execute(pose_to_action(x, y, Z_LEVELS[1], 0.0, True))
+    assert np.linalg.norm(world.robot.tcp_position()[:2] - [x, y]) < 0.01 and world.held_key() != "knife"
+    assert result.cut == [] and world.halves_of("apple") == [] and "apple" in world.objects
 
 
 def test_drawer_opens_and_closes_through_its_joint(world):
