@@ -9,6 +9,7 @@ from erra_hub.eval.perturbations import HumanAdd, Slip
 from erra_hub.eval.report import build_report, wilson_interval
 from erra_hub.eval.runner import EvalConfig, evaluate
 from erra_hub.sim.world import World
+from erra_hub.tasks.actions import TRAVEL_Z_INDEX, Z_LEVELS, pose_to_action
 from erra_hub.tasks.language import DONE
 
 
@@ -145,6 +146,40 @@ def test_evaluate_end_to_end_with_oracle_sides_and_resume(tmp_path):
     other = EvalConfig(tasks=("open_drawer",), trials_per_task=1, workers=1, split="unseen_verb", out=cfg.out)
     with pytest.raises(ValueError, match="different evaluation run"):
         evaluate(other)
+
+
+class FailsToOpenTheDrawer(OracleSkills):
+    """A motor policy that is flawless except that it never opens the drawer: it stays at the travel height."""
+
+    name = "fails_open_drawer"
+
+    def action(self, episode, ctx, k, obs):
+        if ctx.step.text == "Open the drawer":
+            return pose_to_action(0.44, 0.0, Z_LEVELS[TRAVEL_Z_INDEX], 0.0, False)
+        return super().action(episode, ctx, k, obs)
+
+
+def test_failing_motor_policy_gives_plan_success_without_task_success(tmp_path, monkeypatch):
+    """Plan success uses oracle skills, task success the given motor policy: the two are told apart."""
+    import erra_hub.eval.runner as runner
+
+    monkeypatch.setattr(runner, "load_sides", lambda cfg: (OraclePlanner(), FailsToOpenTheDrawer(), {}))
+    cfg = EvalConfig(
+        tasks=("open_drawer", "grasp_knife"), trials_per_task=1, workers=1, out=str(tmp_path / "ev")
+    )
+    rep = evaluate(cfg)
+    drawer, knife = rep["tasks"]["open_drawer"], rep["tasks"]["grasp_knife"]
+    assert drawer["plan_success"] == 1.0 and drawer["task_success"] == 0.0
+    assert knife["plan_success"] == 1.0 and knife["task_success"] == 1.0  # the other skills still work
+    assert rep["families"]["total"]["plan_success"] == 1.0 and rep["families"]["total"]["task_success"] == 0.5
+    row = next(
+        json.loads(line)
+        for line in (tmp_path / "ev" / "trials.jsonl").read_text().splitlines()
+        if '"open_drawer"' in line
+    )
+    # The planner kept asking for the drawer to be opened until the decision budget ran out; it never said Done.
+    assert row["plan_steps"][-1] == DONE and DONE not in row["steps"]
+    assert set(row["steps"]) == {"Open the drawer"}
 
 
 def test_bad_input_errors_before_any_episode(tmp_path):
