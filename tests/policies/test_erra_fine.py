@@ -244,21 +244,34 @@ def test_forward_rejects_bad_action_bins():
 # ------------------------------------------------------------------------------------------------
 # Behaviour cloning
 # ------------------------------------------------------------------------------------------------
-def test_bc_forward_learns_the_oracle():
-    """BC fits oracle actions that depend on the depth image (the box position), not just their marginal."""
-    policy = make_policy().train()
-    batch = as_batch(toy_frames(6))
+def toy_skill_success(policy: ErraFinePolicy, frames: list[dict]) -> float:
+    """Fraction of frames where ``act`` would pass the toy env's success test (x, y within a bin, z, close)."""
+    depth = np.stack([f["obs"]["depth"] for f in frames])
+    tactile = np.stack([f["obs"]["tactile"][0] for f in frames])
+    out = policy.act(depth, [f["obs"]["action_language"] for f in frames], tactile)
+    target = np.stack([f["action"] for f in frames])
+    near = (np.abs(out[:, :2] - target[:, :2]) <= 1).all(1)
+    return float((near & (out[:, 2] == target[:, 2]) & (out[:, 4] == target[:, 4])).mean())
+
+
+def test_bc_learns_the_oracle_on_held_out_episodes():
+    """BC on oracle frames of 150 toy episodes solves the skill on 20 episodes (other seeds) it never saw:
+    the actions follow the box in the depth image, through ``act``, not a memorised table of frames."""
+    policy = make_policy(bc_label_sigma_bins=1.0).train()
+    train, held_out = as_batch(toy_frames(150, seed=0)), toy_frames(20, seed=10_000)
+    assert toy_skill_success(policy.eval(), held_out) < 0.1
+    policy.train()
     opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
-    loss0, info0 = policy.forward(batch)
-    for _ in range(100):
-        loss, info = policy.forward(batch)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(400):
+        idx = torch.randint(len(train["action"]), (32,), generator=gen)
+        minibatch = {k: v[idx] if torch.is_tensor(v) else [v[i] for i in idx] for k, v in train.items()}
+        loss, _ = policy.forward(minibatch)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    loss, info = policy.forward(batch)
     assert torch.isfinite(loss)
-    assert loss.item() < 0.2 * loss0.item()
-    assert info0["acc_all"] < 0.2 and info["acc_all"] > 0.8
+    assert toy_skill_success(policy.eval(), held_out) > 0.6
 
 
 def test_bc_soft_targets_are_ordinal_gaussians():
