@@ -236,7 +236,15 @@ def test_bad_config_values(tmp_path):
     for kwargs in bad:
         with pytest.raises(ValueError):
             ppo_config(tmp_path, **kwargs)
-    train  # noqa: B018  (the public entry point exists)
+
+
+def test_train_entry_point_returns_the_trained_policy_and_its_checkpoint(tmp_path):
+    result = train(ppo_config(tmp_path, total_steps=64, save_freq=64))
+    assert result.num_timesteps == 64 and result.checkpoint_dir == tmp_path / "ppo" / "checkpoints" / "000064"
+    assert result.seconds > 0 and result.env_steps_per_s > 0
+    loaded = ErraFinePolicy.from_pretrained(result.checkpoint_dir / "pretrained_model")
+    for k, v in result.policy.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[k], v, atol=0, rtol=0)
 
 
 @pytest.mark.parametrize("encoder", ["image", "heightmap"])
