@@ -4,8 +4,10 @@ A *recipe* here is an experiment plan (generate -> train_coarse -> train_fine ->
 report), not LeRobot's chat-message ``TrainingRecipe``. Every stage calls the same console script a user
 would call (``erra-generate``, ``erra-train-coarse``, ``lerobot-train``, ``erra-train-fine``,
 ``erra-push``, ``erra-eval``) as a subprocess, writes under ``outputs/<recipe name>/<stage>/`` and
-leaves a ``.done`` marker holding the hash of its settings; a finished stage with unchanged settings is
-skipped, so an interrupted run continues where it stopped. ``train_coarse`` and ``train_fine`` are
+leaves a ``.done`` marker holding the hash of its settings *and of what it consumed* (the sha256 of each
+dataset's generation ledger it reads, of each ``model.safetensors`` it loads or pushes). A stage is
+skipped only when both are unchanged, so an interrupted run continues where it stopped, and a changed
+upstream artefact (new data, new weights) reruns everything downstream of it: evaluation, cards, report. ``train_coarse`` and ``train_fine`` are
 independent (one reads the coarse pairs, the other the rollouts): with ``parallel_training: true`` (the
 default) they run side by side, one process per core, each with one BLAS thread.
 """
@@ -27,6 +29,8 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 import yaml
+
+from erra_hub.digests import file_sha256, weights_sha256
 
 STAGES = ("generate", "train_coarse", "train_fine", "push", "evaluate", "report")
 
@@ -164,6 +168,14 @@ def _flags(args: dict[str, Any]) -> list[str]:
     return out
 
 
+def _key(obj: Any) -> str:
+    return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()
+
+
+def _read(path: Path) -> str | None:
+    return path.read_text() if path.exists() else None
+
+
 def _bin(name: str) -> str:
     cand = Path(sys.executable).parent / name
     return str(cand) if cand.exists() else name
@@ -199,15 +211,55 @@ class RecipeRunner:
 
     # -- stage bookkeeping -------------------------------------------------------------------------
     def _settings(self, stage: str) -> dict:
-        return asdict(getattr(self.r, stage)) if stage != "report" else {"targets": self.r.targets}
+        if stage == "report":
+            return {"targets": self.r.targets}
+        if stage == "evaluate":  # it loads the models by the push ids and re-renders their cards
+            return {"evaluate": asdict(self.r.evaluate), "push": asdict(self.r.push)}
+        return asdict(getattr(self.r, stage))
+
+    def _ledger_sha256(self, root: Path) -> str | None:
+        from erra_hub.datasets.spec import LEDGER_FILE
+
+        path = root / LEDGER_FILE
+        return file_sha256(path) if path.is_file() else None
+
+    def models_sha256(self) -> dict[str, str | None]:
+        """sha256 of the two trained ``model.safetensors`` (None for one not trained yet)."""
+        return {"coarse": weights_sha256(self.coarse_model()), "fine": weights_sha256(self.fine_model())}
+
+    def stage_inputs(self, stage: str) -> dict[str, Any]:
+        """The identity of what ``stage`` consumes: part of its done marker.
+
+        Returns:
+            ``{name: sha256 or None}``: the generation ledger of each dataset it reads, the weights of each
+            model it loads or pushes (None where the artefact does not exist yet).
+        """
+        t = self.r.train_fine
+        if stage == "generate":
+            return {}
+        if stage == "train_coarse":
+            return {"coarse_pairs": self._ledger_sha256(self.coarse_data())}
+        if stage == "train_fine":
+            inputs: dict[str, Any] = {}
+            if t.bc_args:
+                inputs["rollouts"] = self._ledger_sha256(self.rollouts_data())
+            if "init" in t.ppo_args:
+                inputs["init"] = weights_sha256(t.ppo_args["init"])
+            return inputs
+        models = {f"{k}_model": v for k, v in self.models_sha256().items()}
+        if stage == "push" and self.r.push.datasets:
+            models["coarse_pairs"] = self._ledger_sha256(self.coarse_data())
+            models["rollouts"] = self._ledger_sha256(self.rollouts_data())
+        return models
 
     def _marker(self, stage: str) -> Path:
         return self.out / ".stages" / f"{stage}.done"
 
     def _digest(self, stage: str) -> str:
-        return hashlib.sha1(json.dumps(self._settings(stage), sort_keys=True).encode()).hexdigest()
+        return _key({"settings": self._settings(stage), "inputs": self.stage_inputs(stage)})
 
     def is_done(self, stage: str) -> bool:
+        """Whether ``stage`` finished with today's settings on today's inputs (read from disk, now)."""
         m = self._marker(stage)
         done = m.exists() and json.loads(m.read_text()).get("digest") == self._digest(stage)
         if done and stage == "push":
@@ -215,6 +267,18 @@ class RecipeRunner:
             # or a later evaluate (which loads the models by repo id) would score those.
             done = self.hub_serves_recipe_models()
         return done
+
+    def fresh_report(self) -> Path | None:
+        """``eval/report.json`` if it describes today's models (its weights hashes equal theirs), else None."""
+        path = self.eval_dir() / "report.json"
+        if not path.exists():
+            return None
+        weights = json.loads(path.read_text()).get("weights") or {}
+        models = self.models_sha256()
+        fresh = (
+            weights.get("coarse_sha256") == models["coarse"] and weights.get("fine_sha256") == models["fine"]
+        )
+        return path if fresh and None not in models.values() else None
 
     def hub_serves_recipe_models(self) -> bool:
         """Whether the local hub's ``refs/main`` of both model repos holds this recipe's weights."""
@@ -298,8 +362,9 @@ class RecipeRunner:
             self._require(self.rollouts_data(), "generate")
             out = self.out / "train_fine" / "bc"
             init = out / "checkpoints" / "last" / "pretrained_model"
-        if t.bc_args and not (out / "bc.done").exists():
-            if out.exists():  # an interrupted BC run: start it over
+        bc_key = _key({"bc_args": t.bc_args, "rollouts": self._ledger_sha256(self.rollouts_data())})
+        if t.bc_args and _read(out / "bc.done") != bc_key:
+            if out.exists():  # an interrupted BC run, or one with other settings or data: start it over
                 shutil.rmtree(out)
             cmd = [
                 _bin("lerobot-train"),
@@ -311,14 +376,20 @@ class RecipeRunner:
                 *_flags({"dataset.depth_output_unit": "m", **t.bc_args}),  # erra_fine reads depth in metres
             ]
             self._run(cmd, self.out / "logs" / "train_fine_bc.log")
-            (out / "bc.done").write_text("ok")
+            (out / "bc.done").write_text(bc_key)
         if t.ppo_args:
             out = self.out / "train_fine" / "ppo"
             cmd = [_bin("erra-train-fine"), f"--output-dir={out}", *_flags(t.ppo_args)]
             if init is not None and "init" not in t.ppo_args:
                 cmd.append(f"--init={init}")
+            init_dir = t.ppo_args.get("init", init)
+            ppo_key = _key({"ppo_args": t.ppo_args, "init": weights_sha256(init_dir) if init_dir else None})
+            if _read(out / "ppo.key") != ppo_key and out.exists():  # other settings or start: start over
+                shutil.rmtree(out)
             if (out / "checkpoints" / "last").exists():
-                cmd.append("--resume=true")
+                cmd.append("--resume=true")  # an interrupted run of these settings
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "ppo.key").write_text(ppo_key)
             self._run(cmd, self.out / "logs" / "train_fine_ppo.log")
 
     def stage_push(self, datasets: bool | None = None) -> None:
@@ -326,8 +397,8 @@ class RecipeRunner:
         self._require(self.coarse_model(), "train_coarse")
         self._require(self.fine_model(), "train_fine")
         hub = ["--to-hub"] if p.to_hub else []
-        report = self.eval_dir() / "report.json"
-        rep = [f"--report={report}"] if report.exists() else []
+        report = self.fresh_report()  # a report of other weights never reaches these models' cards
+        rep = [f"--report={report}"] if report is not None else []
         cmds = [
             [
                 _bin("erra-push"),
@@ -359,6 +430,11 @@ class RecipeRunner:
 
     def stage_evaluate(self) -> None:
         e = self.r.evaluate
+        key, key_file = self._digest("evaluate"), self.eval_dir() / ".stage_digest"
+        if self.eval_dir().exists() and _read(key_file) != key:
+            shutil.rmtree(self.eval_dir())  # trials of other models or settings: never resumed
+        self.eval_dir().mkdir(parents=True, exist_ok=True)
+        key_file.write_text(key)
         # Evaluate the published models by repo id, exactly as a user loads them.
         coarse, fine = self.r.push.coarse_repo_id, self.r.push.fine_repo_id
         base = [
@@ -395,6 +471,11 @@ class RecipeRunner:
     def stage_report(self) -> dict:
         report_path = self.eval_dir() / "report.json"
         self._require(report_path, "evaluate")
+        if self.fresh_report() is None:
+            raise ValueError(
+                f"{report_path} does not describe this recipe's models (its weights hashes differ from "
+                f"{self.coarse_model()} and {self.fine_model()}): run it again with --from evaluate"
+            )
         report = json.loads(report_path.read_text())
         tot = report["families"]["total"]
         summary = {
@@ -462,10 +543,11 @@ class RecipeRunner:
                 groups[-1].append(s)
             else:
                 groups.append([s])
-        pending = [s for s in chosen if s == "report" or not self.is_done(s)]
         result = None
         for group in groups:
-            todo = [s for s in group if s in pending]
+            # Decided when the group starts, not before the run: a stage that just ran changed the inputs
+            # of the stages after it.
+            todo = [s for s in group if s == "report" or not self.is_done(s)]
             for s in group:
                 if s not in todo:
                     console.print(f"[{chosen.index(s) + 1}/{len(chosen)}] {s}: done earlier, skipped")

@@ -100,6 +100,21 @@ def load_sides(cfg: EvalConfig):
     return planner, fine, info
 
 
+def side_weights(cfg: EvalConfig) -> dict[str, str]:
+    """sha256 of the ``model.safetensors`` behind each learned side (``{}`` for oracle sides).
+
+    Part of the run's identity: a ledger written by other weights is never resumed, and the report names
+    the weights it describes.
+    """
+    from erra_hub.policies.loading import resolve_weights_sha256
+
+    return {
+        f"{side}_sha256": resolve_weights_sha256(spec)
+        for side, spec in (("coarse", cfg.coarse), ("fine", cfg.fine))
+        if spec != "oracle"
+    }
+
+
 # ------------------------------------------------------------------------------------------------
 # Worker side
 # ------------------------------------------------------------------------------------------------
@@ -227,9 +242,17 @@ def evaluate(cfg: EvalConfig) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     ident_path = out / "run_config.json"
-    ident = cfg.identity()
-    if ident_path.exists() and json.loads(ident_path.read_text()) != ident:
-        raise ValueError(f"{out} holds a different evaluation run ({ident_path}); use another --out")
+    weights = side_weights(cfg)
+    ident = {**cfg.identity(), "weights": weights}
+    if ident_path.exists():
+        old = json.loads(ident_path.read_text())
+        if old.get("weights") != weights and {**old, "weights": weights} == ident:
+            raise ValueError(
+                f"{out} holds an evaluation of other weights ({ident_path}: {old.get('weights')}, now {weights}); "
+                "its trials do not describe these models: use another --out or delete it"
+            )
+        if old != ident:
+            raise ValueError(f"{out} holds a different evaluation run ({ident_path}); use another --out")
     ident_path.write_text(json.dumps(ident, indent=2))
     ledger = out / "trials.jsonl"
     done = {(r["task_id"], r["seed"]): r for r in _read_ledger(ledger)}
@@ -275,6 +298,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         "slip_p": cfg.slip_p if cfg.perturbation == "slip" else None,
         "trials_per_task": cfg.trials_per_task,
         "seed_start": cfg.seed_start,
+        "weights": weights,
         **({} if cfg.coarse == "oracle" else side_info),
     }
     report = build_report(rows, meta)

@@ -25,3 +25,26 @@ def load_policy(spec: str, expected: str, device: str = "cpu"):
 
         return ErraFinePolicy.from_pretrained(spec, config=cfg)
     raise ValueError(f"unknown ERRA policy type {expected!r}")
+
+
+def resolve_weights_sha256(spec: str) -> str:
+    """sha256 of the ``model.safetensors`` that :func:`load_policy` loads for ``spec`` (folder or hub id).
+
+    A hub id is resolved the way ``from_pretrained`` resolves it (the local cache with ``HF_HUB_OFFLINE=1``).
+
+    Raises:
+        ValueError: if the weights file cannot be found.
+    """
+    from pathlib import Path
+
+    from erra_hub.digests import WEIGHTS_FILE, file_sha256
+
+    if Path(spec).is_dir():
+        return file_sha256(Path(spec) / WEIGHTS_FILE)
+    from huggingface_hub import hf_hub_download
+
+    try:
+        path = hf_hub_download(spec, WEIGHTS_FILE)
+    except Exception as e:
+        raise ValueError(f"cannot find the weights of {spec!r} ({WEIGHTS_FILE}): {e}") from None
+    return file_sha256(path)

@@ -182,6 +182,34 @@ def test_failing_motor_policy_gives_plan_success_without_task_success(tmp_path, 
     assert set(row["steps"]) == {"Open the drawer"}
 
 
+def test_resume_refuses_a_ledger_written_by_other_weights(tmp_path, monkeypatch):
+    import erra_hub.eval.runner as runner
+
+    cfg = EvalConfig(tasks=("open_drawer",), trials_per_task=1, workers=1, out=str(tmp_path / "ev"))
+    monkeypatch.setattr(runner, "side_weights", lambda cfg: {"fine_sha256": "a" * 64})
+    rep = evaluate(cfg)
+    assert rep["weights"] == {"fine_sha256": "a" * 64}
+    evaluate(cfg)  # the same weights: resumed
+    monkeypatch.setattr(runner, "side_weights", lambda cfg: {"fine_sha256": "b" * 64})
+    with pytest.raises(ValueError, match="evaluation of other weights.*use another --out"):
+        evaluate(cfg)
+    assert len((tmp_path / "ev" / "trials.jsonl").read_text().splitlines()) == 1
+
+
+def test_side_weights_hash_the_loaded_file(tmp_path):
+    from erra_hub.digests import file_sha256
+    from erra_hub.eval.runner import side_weights
+    from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+
+    ErraFinePolicy(ErraFineConfig()).save_pretrained(tmp_path / "fine")
+    sha = file_sha256(tmp_path / "fine" / "model.safetensors")
+    assert side_weights(EvalConfig(fine=str(tmp_path / "fine"))) == {"fine_sha256": sha}
+    assert side_weights(EvalConfig()) == {}
+    with pytest.raises(ValueError, match="cannot find the weights of 'lab/not-pushed'"):
+        side_weights(EvalConfig(coarse="lab/not-pushed"))
+
+
 def test_bad_input_errors_before_any_episode(tmp_path):
     with pytest.raises(ValueError, match="split"):
         EvalConfig(tasks=("open_drawer",), split="unseen_adverb").validate()

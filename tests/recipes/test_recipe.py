@@ -1,4 +1,5 @@
 import json
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -148,3 +149,168 @@ def test_micro_recipe_end_to_end_offline(tmp_path, monkeypatch):
     before = (tmp_path / "out" / ".stages" / "generate.done").read_text()
     runner.run("generate", "evaluate")
     assert (tmp_path / "out" / ".stages" / "generate.done").read_text() == before
+
+
+# ------------------------------------------------------------------------------------------------
+# Invalidation: every stage's command is faked (no simulation, no training), the bookkeeping is real.
+# ------------------------------------------------------------------------------------------------
+class FakeCommands:
+    """Stands in for ``RecipeRunner._run``: each console script writes what the real one would, from its flags.
+
+    Weights are a hash of the training command (and of the dataset ledger it read), so other settings give
+    other weights, as in a real run. ``calls`` lists the scripts run, in order.
+    """
+
+    def __init__(self, hub):
+        self.hub = hub
+        self.calls: list[str] = []
+
+    @staticmethod
+    def _flags(cmd):
+        return dict(a[2:].split("=", 1) for a in cmd[1:] if a.startswith("--") and "=" in a)
+
+    def _model(self, out, cmd, data_root=None, policy_type="erra_fine"):
+        import hashlib
+        from pathlib import Path
+
+        from erra_hub.datasets.spec import LEDGER_FILE
+
+        folder = Path(out) / "checkpoints" / "last" / "pretrained_model"
+        folder.mkdir(parents=True)
+        ledger = (Path(data_root) / LEDGER_FILE).read_text() if data_root else ""
+        (folder / "config.json").write_text(json.dumps({"type": policy_type}))
+        (folder / "model.safetensors").write_text(hashlib.sha256(f"{cmd[1:]}{ledger}".encode()).hexdigest())
+
+    def __call__(self, cmd, log, env=None):
+        from pathlib import Path
+
+        from erra_hub.datasets.spec import LEDGER_FILE
+        from erra_hub.digests import file_sha256
+        from erra_hub.hub.push import push_local, repo_cache_dir
+
+        name, f = Path(cmd[0]).name, self._flags(cmd)
+        self.calls.append(name)
+        if name == "erra-generate":
+            for kind in ("erra-coarse-pairs", "erra-rollouts"):
+                root = Path(f["root"]) / kind
+                (root / "meta").mkdir(parents=True, exist_ok=True)
+                (root / "meta" / "info.json").write_text("{}")
+                (root / LEDGER_FILE).write_text(json.dumps({"episodes_per_task": f["episodes_per_task"]}))
+        elif name == "erra-train-coarse":
+            self._model(f["output_dir"], cmd, f["dataset.root"], "erra_coarse")
+        elif name == "lerobot-train":
+            self._model(f["output_dir"], cmd, f["dataset.root"])
+        elif name == "erra-push" and "policy-dir" in f:
+            report = f.get("report")
+            card = f"report weights: {json.loads(Path(report).read_text())['weights'] if report else None}"
+            push_local(f["policy-dir"], f["repo-id"], "model", card=card)
+        elif name == "erra-eval":
+            weights = {}
+            for side in ("coarse", "fine"):
+                repo = repo_cache_dir(f[side], "model")
+                snap = repo / "snapshots" / (repo / "refs" / "main").read_text()
+                weights[f"{side}_sha256"] = file_sha256(snap / "model.safetensors")
+            out = Path(f["out"])
+            assert not (out / "report.json").exists(), "erra-eval ran on a folder holding an old report"
+            out.mkdir(parents=True, exist_ok=True)
+            total = {"plan_success": 0.9, "task_success": 0.6}
+            (out / "report.json").write_text(json.dumps({"weights": weights, "families": {"total": total}}))
+            (out / "report.md").write_text("| total | 90% | 60% |")
+
+    def card(self, repo_id):
+        from erra_hub.hub.push import repo_cache_dir
+
+        repo = repo_cache_dir(repo_id, "model")
+        return (repo / "snapshots" / (repo / "refs" / "main").read_text() / "README.md").read_text()
+
+
+@pytest.fixture
+def fake_recipe(tmp_path, monkeypatch):
+    import huggingface_hub.constants as hf_constants
+    import lerobot.datasets.dataset_metadata as dataset_metadata
+
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setattr(hf_constants, "HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "lerobot")
+    fake = FakeCommands(tmp_path / "hub")
+    monkeypatch.setattr(RecipeRunner, "_run", lambda self, cmd, log, env=None: fake(cmd, log, env))
+
+    def runner(recipe: dict) -> RecipeRunner:
+        path = tmp_path / "r.yaml"
+        path.write_text(yaml.safe_dump(recipe))
+        return RecipeRunner(load_recipe(path), tmp_path / "out")
+
+    return fake, runner
+
+
+def _fine_sha(runner):
+    from erra_hub.digests import weights_sha256
+
+    return weights_sha256(runner.fine_model())
+
+
+def test_nothing_changed_every_stage_is_skipped(fake_recipe):
+    fake, make = fake_recipe
+    make(MICRO).run()
+    # push: 2 models + 2 datasets; evaluate: erra-eval, then the 2 model cards again with the report.
+    assert Counter(fake.calls) == Counter(
+        {"erra-generate": 1, "erra-train-coarse": 1, "lerobot-train": 1, "erra-push": 6, "erra-eval": 1}
+    )
+    fake.calls.clear()
+    make(MICRO).run()
+    assert fake.calls == []
+
+
+def test_changed_training_setting_reruns_push_evaluate_and_cards(fake_recipe, tmp_path):
+    fake, make = fake_recipe
+    first = make(MICRO)
+    first.run()
+    old_fine = _fine_sha(first)
+    assert f"'fine_sha256': '{old_fine}'" in fake.card("lab/erra-fine")
+    fake.calls.clear()
+
+    changed = {**MICRO, "train_fine": {"bc_args": {**MICRO["train_fine"]["bc_args"], "steps": 4}}}
+    runner = make(changed)
+    runner.run()
+    # BC is retrained (not skipped by a stale bc.done), the coarse side and the data are not touched.
+    assert "lerobot-train" in fake.calls and "erra-train-coarse" not in fake.calls
+    assert "erra-generate" not in fake.calls and "erra-eval" in fake.calls
+    new_fine = _fine_sha(runner)
+    assert new_fine != old_fine
+    # The report and the cards describe the new weights; the summary reads that report.
+    report = json.loads((tmp_path / "out" / "eval" / "report.json").read_text())
+    assert report["weights"]["fine_sha256"] == new_fine
+    assert f"'fine_sha256': '{new_fine}'" in fake.card("lab/erra-fine")
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["task_success"] == 0.6
+    fake.calls.clear()
+    make(changed).run()
+    assert fake.calls == []
+
+
+def test_changed_upstream_artefact_reruns_what_consumes_it(fake_recipe, tmp_path):
+    fake, make = fake_recipe
+    runner = make(MICRO)
+    runner.run()
+    fake.calls.clear()
+    # The planner's weights change behind the recipe's back (e.g. a manual retrain into the same folder).
+    (runner.coarse_model() / "model.safetensors").write_text("other weights")
+    make(MICRO).run()
+    assert "erra-eval" in fake.calls and "erra-push" in fake.calls
+    assert not {"erra-generate", "erra-train-coarse", "lerobot-train"} & set(fake.calls)
+    fake.calls.clear()
+    # The data changes: both trainings and everything after them run again.
+    ledger = runner.rollouts_data() / "meta" / "erra_generation.json"
+    ledger.write_text(ledger.read_text() + " ")
+    make(MICRO).run()
+    assert (
+        "lerobot-train" in fake.calls and "erra-eval" in fake.calls and "erra-train-coarse" not in fake.calls
+    )
+
+
+def test_report_of_other_weights_is_refused(fake_recipe, tmp_path):
+    fake, make = fake_recipe
+    runner = make(MICRO)
+    runner.run()
+    (runner.fine_model() / "model.safetensors").write_text("retrained elsewhere")
+    with pytest.raises(ValueError, match="does not describe this recipe's models.*--from evaluate"):
+        runner.run("report", "report")
