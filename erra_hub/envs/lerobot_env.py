@@ -6,7 +6,10 @@
 
 Observations reach the policy as ``observation.depth`` (B, 240, 320) metres and
 ``observation.tactile`` (B, 1), the instruction as ``task``; the ``erra`` bundle policy reads both.
-For LeRobot's success metric the episode ends when the task predicate holds (``terminate_on_success``).
+A trial succeeds (``pc_success``) as in ``erra-eval``'s task success: the bundle's planner says "Done" (the
+bundle then sends ``DONE_ACTION``, which ends the episode) and the task predicate holds at that moment. A
+trial whose predicate holds but whose planner never says "Done" within ``episode_length`` primitives fails.
+The budgets differ: ``erra-eval`` counts decisions (2x the oracle plan + 2), ``lerobot-eval`` primitives.
 """
 
 from __future__ import annotations
@@ -60,7 +63,6 @@ class ErraEnvConfig(EnvConfig):
             "task": self.task,
             "max_primitives": self.episode_length,
             "render_mode": self.render_mode,
-            "terminate_on_success": True,
             "max_episode_steps": self.episode_length,
         }
 

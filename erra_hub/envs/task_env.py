@@ -11,7 +11,7 @@ from erra_hub.envs.episode import Episode
 from erra_hub.sim.camera import FAR_M
 from erra_hub.sim.world import World
 from erra_hub.tasks import TASK_IDS, resolve_task_ids
-from erra_hub.tasks.actions import ACTION_NVEC, validate_action
+from erra_hub.tasks.actions import ACTION_NVEC, is_done_action, validate_action
 
 TEXT_CHARSET = "".join(chr(c) for c in range(32, 127))
 MAX_TEXT = 160
@@ -85,19 +85,20 @@ class ErraTaskEnv(ErraEnvBase):
 
     ## Action Space
     ``MultiDiscrete((24, 33, 8, 8, 2))``: x, y, z, yaw, close bins of one motion primitive
-    (``erra_hub.tasks.actions``).
+    (``erra_hub.tasks.actions``), or ``DONE_ACTION`` (all -1): the agent's planner said "Done".
 
     ## Rewards
     1.0 on the primitive after which the task's success predicate first holds, else 0.
 
     ## Success Criteria
-    ``info["is_success"]``: the task predicate on the simulator state (object in the closed drawer,
-    object cut in halves, no trash left on the table, ...).
+    ``info["is_success"]``: the agent said "Done" (``DONE_ACTION``) and the task predicate holds on the
+    simulator state then (object in the closed drawer, object cut in halves, no trash left on the table,
+    ...): the task success of ``erra-eval``, so ``lerobot-eval``'s ``pc_success`` means the same.
+    ``info["task_predicate"]``: the predicate now, whatever the agent said.
 
     ## Episode Termination
-    Terminated when the physics breaks (``info["failure_reason"]``), or, with
-    ``terminate_on_success=True`` (what ``lerobot-eval`` needs), when the task predicate holds;
-    truncated after ``max_primitives`` primitives. ERRA's own agent stops when its planner says "Done".
+    Terminated on ``DONE_ACTION`` or when the physics breaks (``info["failure_reason"]``); truncated after
+    ``max_primitives`` primitives (a run out of budget without "Done" is a failure).
 
     Args:
         task: a task id, or None to draw one of ``tasks`` per reset.
@@ -113,17 +114,15 @@ class ErraTaskEnv(ErraEnvBase):
         max_primitives: int = 80,
         template_index: int | None = None,
         render_mode: str | None = None,
-        terminate_on_success: bool = False,
     ):
         super().__init__(render_mode)
         self.task_ids = resolve_task_ids([task] if task else tasks)
         if max_primitives < 1:
             raise ValueError(f"max_primitives must be >= 1, got {max_primitives}")
         self.max_primitives = max_primitives
-        self.terminate_on_success = terminate_on_success
         self.template_index = template_index
         self.observation_space = erra_observation_space(OBS_INSTRUCTION)
-        self._succeeded = False
+        self._succeeded = False  # the predicate held after some primitive (the reward was paid)
 
     # LeRobot's eval loop reads this through ``env.call("task_description")``.
     @property
@@ -137,15 +136,18 @@ class ErraTaskEnv(ErraEnvBase):
         d[OBS_INSTRUCTION] = self.episode.instruction
         return d
 
-    def _info(self) -> dict:
+    def _info(self, said_done: bool = False) -> dict:
         ep = self.episode
+        predicate = ep.success()
         return {
             "task_id": ep.task_id,
             "family": ep.family,
             "scene_id": ep.scene_id,
             "seed": ep.seed,
             "instruction": ep.instruction,
-            "is_success": ep.success(),
+            "is_success": said_done and predicate,
+            "task_predicate": predicate,
+            "said_done": said_done,
             "primitives": ep.primitives,
             "failure_reason": ep.failure,
         }
@@ -165,13 +167,15 @@ class ErraTaskEnv(ErraEnvBase):
     def step(self, action):
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
+        if is_done_action(action):  # the agent ends the episode: judge the task now, nothing moves
+            return self._obs(), 0.0, True, False, self._info(said_done=True)
         action = validate_action(action)
         self.episode.execute(action)
         obs = self._obs()
         info = self._info()
         reward = 0.0
-        if info["is_success"] and not self._succeeded:
+        if info["task_predicate"] and not self._succeeded:
             reward, self._succeeded = 1.0, True
-        terminated = self.episode.failure is not None or (self.terminate_on_success and info["is_success"])
+        terminated = self.episode.failure is not None
         truncated = not terminated and self.episode.primitives >= self.max_primitives
         return obs, reward, terminated, truncated, info

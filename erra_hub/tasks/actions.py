@@ -39,6 +39,17 @@ class TargetPose:
         return np.array([self.x_m, self.y_m, self.z_m, self.yaw_rad], dtype=np.float32)
 
 
+# The agent's "Done" (the planner ended the task): not a motion, so outside the bins (every bin is a motion
+# some policy may pick). ``ErraTask-v0`` judges the task when it gets it; the ``erra`` bundle sends it.
+DONE_ACTION: tuple[int, ...] = (-1,) * len(ACTION_NVEC)
+
+
+def is_done_action(action) -> bool:
+    """Whether ``action`` is :data:`DONE_ACTION` (any numeric dtype)."""
+    arr = np.asarray(action)
+    return arr.shape == (len(ACTION_NVEC),) and arr.dtype.kind in "iuf" and bool(np.all(arr == -1))
+
+
 def validate_action(action) -> np.ndarray:
     """Checks an action and returns it as an int64 array of shape (5,).
 

@@ -5,6 +5,7 @@ from gymnasium.utils.env_checker import check_env
 
 import erra_hub  # noqa: F401  (registers the envs)
 from erra_hub.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_INSTRUCTION, OBS_TACTILE
+from erra_hub.tasks.actions import DONE_ACTION
 from erra_hub.tasks.language import is_step
 
 
@@ -57,8 +58,24 @@ def test_task_env_observation_and_oracle_episode():
         ctx = start_skill(world, "Grasp the knife")
         for k in range(ctx.step.length):
             obs, reward, term, trunc, info = env.step(oracle_action(world, ctx, k))
-        assert info["is_success"] and reward == 1.0 and obs[OBS_TACTILE][0] == 1.0
+        # The predicate holds, but success is only counted when the agent says "Done" (as in erra-eval).
+        assert info["task_predicate"] and not info["is_success"] and not term
+        assert reward == 1.0 and obs[OBS_TACTILE][0] == 1.0
         assert env.render().shape == (240, 320, 3)
+        obs, reward, term, trunc, info = env.step(np.array(DONE_ACTION))
+        assert info["is_success"] and info["said_done"] and term and not trunc and reward == 0.0
+    finally:
+        env.close()
+
+
+def test_done_before_the_task_is_a_failure():
+    env = gym.make("erra_hub/ErraTask-v0", task="grasp_knife")
+    try:
+        env.reset(seed=1)
+        primitives = env.unwrapped.episode.primitives
+        obs, reward, term, trunc, info = env.step(np.array(DONE_ACTION, dtype=np.float32))
+        assert term and not info["is_success"] and not info["task_predicate"] and info["said_done"]
+        assert env.unwrapped.episode.primitives == primitives  # "Done" moves nothing
     finally:
         env.close()
 

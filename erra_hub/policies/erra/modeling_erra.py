@@ -1,8 +1,10 @@
 """The ``erra`` bundle policy: ERRA's coarse-to-fine loop inside ``select_action``.
 
 Per environment of the batch it keeps the current action-language step and how many of its
-primitives were issued; when a step is finished it asks the planner again. After the planner says
-"Done" it holds still (the arm waits at the travel height; what is held stays held).
+primitives were issued; when a step is finished it asks the planner again. When the planner says "Done"
+it sends ``DONE_ACTION`` (``erra_hub/ErraTask-v0`` then judges the task and ends the episode), and keeps
+sending it. A planner output that is not an action-language step is not acted on: the arm waits at the
+travel height for one primitive and the planner is asked again (``erra-eval`` likewise skips it).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from torch import Tensor, nn
 from erra_hub.constants import DEPTH_KEY
 from erra_hub.policies.erra.configuration_erra import ErraConfig
 from erra_hub.policies.loading import load_policy
-from erra_hub.tasks.actions import TRAVEL_Z_INDEX, pose_to_action
+from erra_hub.tasks.actions import DONE_ACTION, TRAVEL_Z_INDEX, pose_to_action
 from erra_hub.tasks.language import DONE, SKILL_LENGTH, is_step, parse_step
 
 HOLD_XY_M = (0.44, 0.0)
@@ -81,9 +83,9 @@ class ErraPolicy(PreTrainedPolicy):
         if need:
             new = self._coarse.predict_next_step([tasks[i] for i in need], depth[need], tactile[need])
             for i, text in zip(need, new, strict=True):
-                self._steps[i], self._k[i] = (text if is_step(text) else DONE), 0
+                self._steps[i], self._k[i] = text, 0
         actions = np.zeros((b, 5), np.int64)
-        act_idx = [i for i in range(b) if self._steps[i] != DONE]
+        act_idx = [i for i in range(b) if self._steps[i] != DONE and is_step(self._steps[i])]
         if act_idx:
             out = self._fine.act(depth[act_idx], [self._steps[i] for i in act_idx], tactile[act_idx])
             for row, i in zip(out, act_idx, strict=True):
@@ -91,8 +93,11 @@ class ErraPolicy(PreTrainedPolicy):
                 self._k[i] += 1
         for i in range(b):
             if self._steps[i] == DONE:
+                actions[i] = DONE_ACTION
+            elif not is_step(self._steps[i]):  # malformed: wait one primitive, then ask the planner again
                 actions[i] = pose_to_action(*HOLD_XY_M, 0.0, 0.0, bool(tactile[i]))
                 actions[i][2] = TRAVEL_Z_INDEX
+                self._steps[i] = None
         return torch.as_tensor(actions, dtype=torch.float32)
 
 
