@@ -1,0 +1,229 @@
+"""Results in the README come from committed result files, never typed by hand.
+
+``publish`` copies an ``erra-eval`` report (plus the run's date, machine and command, and the recipe and stage
+times that ``erra-run`` left beside it) into ``docs/results/<name>.json`` and rewrites the README table between
+``<!-- results:<name>:start -->`` and ``<!-- results:<name>:end -->``; ``check`` exits 1 when the README and the
+committed files disagree (``tests/test_docs_results.py`` runs it)::
+
+    python -m erra_hub.docs_results publish --name quickstart --report outputs/quickstart/eval/report.json \\
+        --command "make quickstart"
+    python -m erra_hub.docs_results check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+from erra_hub.eval.report import PAPER_TAB2
+
+FAMILIES = ("short", "long", "hybrid", "total")
+RESULTS_DIR = Path("docs/results")
+README = Path("README.md")
+_NAME = re.compile(r"[a-z0-9_]+")
+
+
+def _markers(name: str) -> tuple[str, str]:
+    return f"<!-- results:{name}:start -->", f"<!-- results:{name}:end -->"
+
+
+def this_machine() -> str:
+    """A short description of the machine running this (OS, architecture, CPU cores)."""
+    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU cores"
+
+
+def _recipe_summary(recipe: dict) -> dict:
+    """The recipe settings the table's label names, from ``outputs/<name>/recipe.json``."""
+    coarse = recipe.get("train_coarse", {}).get("args", {})
+    return {
+        "episodes_per_task": recipe.get("generate", {}).get("episodes_per_task"),
+        "planner_backbone": coarse.get("policy.backbone"),
+        "planner_image_encoder": coarse.get("policy.image_encoder"),
+        "trials_per_task": recipe.get("evaluate", {}).get("trials_per_task"),
+    }
+
+
+def result_record(
+    name: str,
+    report: dict,
+    command: str,
+    source: str,
+    date: str | None = None,
+    machine: str | None = None,
+    recipe: dict | None = None,
+    summary: dict | None = None,
+) -> dict:
+    """The content of ``docs/results/<name>.json``: the whole report and where it came from."""
+    if not _NAME.fullmatch(name):
+        raise ValueError(f"result name must be lower-case letters, digits and '_', got {name!r}")
+    missing = [f for f in FAMILIES if f not in report.get("families", {})]
+    if missing:
+        raise ValueError(
+            f"the report has no {missing} families: is it an erra-eval report.json over all tasks?"
+        )
+    record = {
+        "name": name,
+        "date": date or datetime.now(UTC).strftime("%Y-%m-%d"),
+        "machine": machine or this_machine(),
+        "command": command,
+        "source": source,
+    }
+    if recipe is not None:
+        record["recipe"] = _recipe_summary(recipe)
+    if summary is not None:
+        record["stage_seconds"] = summary.get("stage_seconds")
+        record["total_seconds"] = summary.get("total_seconds")
+    record["report"] = report
+    return record
+
+
+def _label(record: dict) -> str:
+    r = record.get("recipe") or {}
+    names = {"tiny": "tiny T5", "minilm": "MiniLM-L6"}
+    parts = []
+    if r.get("planner_backbone"):
+        image = r.get("planner_image_encoder")
+        image = "tiny CLIP" if image == "tiny" else image
+        parts.append(f"{names.get(r['planner_backbone'], r['planner_backbone'])} + {image}")
+    if r.get("episodes_per_task"):
+        parts.append(f"{r['episodes_per_task']} episodes per task")
+    return f"{record['name']} ({', '.join(parts)})" if parts else record["name"]
+
+
+def render_table(record: dict) -> str:
+    """The README block of one result file: a caption naming the run, the family table, the paper's row."""
+    report = record["report"]
+    fam = report["families"]
+    trials = report.get("trials_per_task") or (record.get("recipe") or {}).get("trials_per_task")
+    caption = (
+        f"{report.get('split', 'seen').capitalize()} split, {trials} trials per task on test seeds, agent "
+        f"`{report.get('agent', 'erra')}`: `{record['command']}` on {record['date']}, {record['machine']}"
+    )
+    if record.get("total_seconds"):
+        caption += f", {record['total_seconds']:.0f} s of stages"
+    caption += f" (`docs/results/{record['name']}.json`; source: {record['source']}):"
+    header = ["", *(f"{f} {k}" for f in FAMILIES for k in ("plan", "task"))]
+    ours = [
+        _label(record),
+        *(f"{100 * fam[f][f'{k}_success']:.1f}%" for f in FAMILIES for k in ("plan", "task")),
+    ]
+    paper = PAPER_TAB2["erra"]
+    theirs = ["paper ERRA", *(f"{paper[f][i]}%" for f in FAMILIES for i in (0, 1))]
+    lines = [f"| |{'|'.join(f' {h} ' for h in header[1:])}|", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in (ours, theirs)]
+    return "\n".join([caption, "", *lines])
+
+
+def replace_block(text: str, name: str, block: str) -> str:
+    """``text`` with the lines between the markers of ``name`` replaced by ``block``.
+
+    Raises:
+        ValueError: if the pair of markers is not there exactly once, in order.
+    """
+    start, end = _markers(name)
+    if text.count(start) != 1 or text.count(end) != 1 or text.index(start) > text.index(end):
+        raise ValueError(f"README needs exactly one {start} ... {end} pair, in that order")
+    head, rest = text.split(start)
+    _, tail = rest.split(end)
+    return f"{head}{start}\n{block}\n{end}{tail}"
+
+
+def publish(
+    name: str,
+    report_path: Path,
+    command: str,
+    date: str | None = None,
+    machine: str | None = None,
+    readme: Path = README,
+    results_dir: Path = RESULTS_DIR,
+) -> Path:
+    """Writes ``results_dir/<name>.json`` from a report and rewrites its README table; returns the file.
+
+    ``recipe.json`` and ``summary.json`` are read from the run folder (``<out>/eval/report.json`` -> ``<out>``)
+    where ``erra-run`` left them. The README is checked for its markers before anything is written.
+    """
+    report_path = Path(report_path)
+    if not report_path.is_file():
+        raise ValueError(f"no report at {report_path} (run erra-eval or erra-run first)")
+    run_dir = report_path.parent.parent
+    load = lambda p: json.loads(p.read_text()) if p.is_file() else None  # noqa: E731
+    record = result_record(
+        name,
+        json.loads(report_path.read_text()),
+        command,
+        source=str(report_path),
+        date=date,
+        machine=machine,
+        recipe=load(run_dir / "recipe.json"),
+        summary=load(run_dir / "summary.json"),
+    )
+    text = replace_block(Path(readme).read_text(), name, render_table(record))
+    out = Path(results_dir) / f"{name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=2) + "\n")
+    Path(readme).write_text(text)
+    return out
+
+
+def check(readme: Path = README, results_dir: Path = RESULTS_DIR) -> list[str]:
+    """What disagrees between the README and the committed result files (empty when nothing does)."""
+    text = Path(readme).read_text()
+    problems = []
+    files = sorted(Path(results_dir).glob("*.json"))
+    for path in files:
+        record = json.loads(path.read_text())
+        try:
+            expected = replace_block(text, record["name"], render_table(record))
+        except ValueError as e:
+            problems.append(f"{path}: {e}")
+            continue
+        if expected != text:
+            problems.append(
+                f"{readme}: the {record['name']!r} table differs from {path}; "
+                f"rerun `python -m erra_hub.docs_results publish --name {record['name']} ...`"
+            )
+    names = {p.stem for p in files}
+    for name in re.findall(r"<!-- results:([a-z0-9_]+):start -->", text):
+        if name not in names:
+            problems.append(
+                f"{readme}: a {name!r} results table without {Path(results_dir) / (name + '.json')}"
+            )
+    return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m erra_hub.docs_results", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    pub = sub.add_parser("publish", help="copy a report into docs/results/ and rewrite its README table")
+    pub.add_argument("--name", required=True, help="result name, e.g. quickstart (the README markers' name)")
+    pub.add_argument("--report", type=Path, required=True, help="an erra-eval report.json")
+    pub.add_argument("--command", required=True, help="the command that produced the run, as a user types it")
+    pub.add_argument("--date", default=None, help="the run's date (default: today, UTC)")
+    pub.add_argument("--machine", default=None, help="the machine (default: OS, architecture and CPU cores)")
+    pub.add_argument("--readme", type=Path, default=README)
+    pub.add_argument("--results-dir", type=Path, default=RESULTS_DIR)
+    chk = sub.add_parser("check", help="exit 1 when README.md and docs/results/ disagree")
+    chk.add_argument("--readme", type=Path, default=README)
+    chk.add_argument("--results-dir", type=Path, default=RESULTS_DIR)
+    a = ap.parse_args(argv)
+    if a.cmd == "publish":
+        try:
+            out = publish(a.name, a.report, a.command, a.date, a.machine, a.readme, a.results_dir)
+        except ValueError as e:
+            ap.error(str(e))
+        print(f"wrote {out} and the {a.name!r} table of {a.readme}")
+        return 0
+    problems = check(a.readme, a.results_dir)
+    for p in problems:
+        print(p, file=sys.stderr)
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""README results tables are rendered from committed result files (erra_hub/docs_results.py)."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from erra_hub.docs_results import check, main, publish
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_readme_agrees_with_the_committed_result_files():
+    assert (ROOT / "docs" / "results" / "quickstart.json").is_file()
+    assert check(ROOT / "README.md", ROOT / "docs" / "results") == []
+
+
+def fake_run(tmp_path, plan=0.9) -> Path:
+    run = tmp_path / "outputs" / "quickstart"
+    (run / "eval").mkdir(parents=True)
+    fam = {
+        f: {"trials": 20, "plan_success": plan, "task_success": 0.5}
+        for f in ("short", "long", "hybrid", "total")
+    }
+    report = {"agent": "erra", "split": "seen", "trials_per_task": 20, "families": fam, "tasks": {}}
+    (run / "eval" / "report.json").write_text(json.dumps(report))
+    recipe = {
+        "generate": {"episodes_per_task": 30},
+        "train_coarse": {"args": {"policy.backbone": "minilm", "policy.image_encoder": "tiny"}},
+        "evaluate": {"trials_per_task": 20},
+    }
+    (run / "recipe.json").write_text(json.dumps(recipe))
+    (run / "summary.json").write_text(
+        json.dumps({"stage_seconds": {"generate": 1.0}, "total_seconds": 812.4})
+    )
+    return run / "eval" / "report.json"
+
+
+def test_publish_writes_the_file_and_the_table_and_check_catches_an_edit(tmp_path):
+    readme, results = tmp_path / "README.md", tmp_path / "docs" / "results"
+    readme.write_text(
+        "# x\n\n<!-- results:quickstart:start -->\nold\n<!-- results:quickstart:end -->\n\nafter\n"
+    )
+    report = fake_run(tmp_path)
+    assert main(["publish", "--name", "quickstart", "--report", str(report), "--command", "make quickstart",
+                 "--date", "2026-12-16", "--machine", "m", "--readme", str(readme), "--results-dir", str(results)]) == 0  # fmt: skip
+    record = json.loads((results / "quickstart.json").read_text())
+    assert record["report"] == json.loads(report.read_text()) and record["command"] == "make quickstart"
+    assert (
+        record["date"] == "2026-12-16"
+        and record["total_seconds"] == 812.4
+        and record["source"] == str(report)
+    )
+    text = readme.read_text()
+    assert "old" not in text and text.endswith("\n\nafter\n")
+    assert "| quickstart (MiniLM-L6 + tiny CLIP, 30 episodes per task) | 90.0% | 50.0% |" in text
+    assert "812 s of stages" in text and check(readme, results) == []
+    # A hand edit of one number is caught.
+    readme.write_text(text.replace("| 90.0% | 50.0% |", "| 95.0% | 50.0% |", 1))
+    (problem,) = check(readme, results)
+    assert "'quickstart' table differs" in problem and "publish" in problem
+    assert main(["check", "--readme", str(readme), "--results-dir", str(results)]) == 1
+
+
+def test_publish_refuses_a_readme_without_markers_before_writing(tmp_path):
+    readme, results = tmp_path / "README.md", tmp_path / "results"
+    readme.write_text("# no markers\n")
+    with pytest.raises(ValueError, match="results:quickstart:start"):
+        publish("quickstart", fake_run(tmp_path), "make quickstart", readme=readme, results_dir=results)
+    assert not results.exists() and readme.read_text() == "# no markers\n"
+    # A table without its file is a problem too.
+    readme.write_text("<!-- results:paper:start -->\n<!-- results:paper:end -->\n")
+    results.mkdir()
+    assert "without" in check(readme, results)[0]
