@@ -367,9 +367,8 @@ def test_a_checkpoint_from_before_the_network_split_still_loads(trained, tmp_pat
         old_layout.add_module(name, child)
     save_model(old_layout, str(tmp_path / "model.safetensors"))
     with safe_open(str(tmp_path / "model.safetensors"), "pt") as f:
-        assert any(k.startswith("t5.") for k in f.keys()) and not any(
-            k.startswith("model.") for k in f.keys()
-        )
+        keys = list(f.keys())  # noqa: SIM118 - a safetensors handle is not a mapping
+    assert any(k.startswith("t5.") for k in keys) and not any(k.startswith("model.") for k in keys)
     loaded = ErraCoarsePolicy.from_pretrained(tmp_path)
     for key, value in policy.state_dict().items():
         torch.testing.assert_close(loaded.state_dict()[key], value, atol=0, rtol=0)
