@@ -222,7 +222,7 @@ def latency_worker(spec: str, threads: int, n: int) -> dict:
             outputs.append(out[0])
     ms, cpu_ms = np.array(times) * 1000, np.array(cpu_times) * 1000
     cold = {}
-    language_model = getattr(policy, "language_model", None)
+    language_model = getattr(policy.model, "language_model", None)
     if language_model is not None:  # backbone=minilm caches an instruction's states: time the first call too
         cold_times = []
         for i in range(n):

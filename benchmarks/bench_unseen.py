@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
+import sys
 import time
 from pathlib import Path
 
@@ -75,6 +77,8 @@ def markdown(result: dict) -> str:
         f"{result['trials_per_task']} trials per task, test seeds from {result['seed_start']}; "
         "total plan success with its Wilson 95% interval. Paper: Tab. 2 (seen) and Tab. 3.",
         "",
+        f"`{result.get('command', '')}`",
+        "",
     ]
     conds = list(next(iter(result["planners"].values()))["conditions"])
     lines += ["| planner | " + " | ".join(conds) + " |", "|---|" + "---|" * len(conds)]
@@ -112,7 +116,10 @@ def main() -> None:
         planners[name] = ckpt
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     args.out.mkdir(parents=True, exist_ok=True)
-    result = run(planners, args)
+    result = {
+        "command": shlex.join(["python", "benchmarks/bench_unseen.py", *sys.argv[1:]]),
+        **run(planners, args),
+    }
     (args.out / "bench_unseen.json").write_text(json.dumps(result, indent=2))
     (args.out / "bench_unseen.md").write_text(markdown(result))
     print(markdown(result))

@@ -21,7 +21,7 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
-from erra_hub.eval.report import PAPER_TAB2
+from erra_hub.eval.report import PAPER_TAB2, PAPER_TAB3
 
 FAMILIES = ("short", "long", "hybrid", "total")
 RESULTS_DIR = Path("docs/results")
@@ -58,8 +58,12 @@ def result_record(
     machine: str | None = None,
     recipe: dict | None = None,
     summary: dict | None = None,
+    extra_reports: dict[str, dict] | None = None,
 ) -> dict:
-    """The content of ``docs/results/<name>.json``: the whole report and where it came from."""
+    """The content of ``docs/results/<name>.json``: the whole report and where it came from.
+
+    ``extra_reports``: the recipe's further evaluations (``evaluate.extra``, e.g. an unseen split), by name.
+    """
     if not _NAME.fullmatch(name):
         raise ValueError(f"result name must be lower-case letters, digits and '_', got {name!r}")
     missing = [f for f in FAMILIES if f not in report.get("families", {})]
@@ -80,6 +84,8 @@ def result_record(
         record["stage_seconds"] = summary.get("stage_seconds")
         record["total_seconds"] = summary.get("total_seconds")
     record["report"] = report
+    if extra_reports:
+        record["extra_reports"] = dict(sorted(extra_reports.items()))
     return record
 
 
@@ -115,9 +121,27 @@ def render_table(record: dict) -> str:
     ]
     paper = PAPER_TAB2["erra"]
     theirs = ["paper ERRA", *(f"{paper[f][i]}%" for f in FAMILIES for i in (0, 1))]
+    rows = [ours, theirs]
+    for extra_name, extra in (record.get("extra_reports") or {}).items():
+        split, efam = extra.get("split", "seen"), extra["families"]
+        rows.append(
+            [
+                f"{_label(record)}, {extra_name}: {extra.get('trials_per_task')} trials per task"
+                + (", plan only" if extra.get("plan_only") else ""),
+                *(_pct(efam.get(f, {}).get(f"{k}_success")) for f in FAMILIES for k in ("plan", "task")),
+            ]
+        )
+        if split in PAPER_TAB3:
+            rows.append(
+                [f"paper ERRA, {split}", *(f"{PAPER_TAB3[split][f][i]}%" for f in FAMILIES for i in (0, 1))]
+            )
     lines = [f"| |{'|'.join(f' {h} ' for h in header[1:])}|", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(row) + " |" for row in (ours, theirs)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
     return "\n".join([caption, "", *lines])
+
+
+def _pct(rate: float | None) -> str:
+    return "-" if rate is None else f"{100 * rate:.1f}%"
 
 
 def replace_block(text: str, name: str, block: str) -> str:
@@ -162,6 +186,11 @@ def publish(
         machine=machine,
         recipe=load(run_dir / "recipe.json"),
         summary=load(run_dir / "summary.json"),
+        extra_reports={
+            sub.name: json.loads((sub / "report.json").read_text())
+            for sub in report_path.parent.iterdir()
+            if (sub / "report.json").is_file()
+        },
     )
     text = replace_block(Path(readme).read_text(), name, render_table(record))
     out = Path(results_dir) / f"{name}.json"

@@ -72,3 +72,24 @@ def test_publish_refuses_a_readme_without_markers_before_writing(tmp_path):
     readme.write_text("<!-- results:paper:start -->\n<!-- results:paper:end -->\n")
     results.mkdir()
     assert "without" in check(readme, results)[0]
+
+
+def test_the_recipe_s_extra_evaluations_join_the_table(tmp_path):
+    readme, results = tmp_path / "README.md", tmp_path / "docs" / "results"
+    readme.write_text("<!-- results:quickstart:start -->\n<!-- results:quickstart:end -->\n")
+    report = fake_run(tmp_path)
+    extra = report.parent / "unseen_verb_noun"
+    extra.mkdir()
+    fam = {
+        f: {"trials": 10, "plan_success": 0.625, "task_success": None}
+        for f in ("short", "long", "hybrid", "total")
+    }
+    (extra / "report.json").write_text(
+        json.dumps({"split": "unseen_verb_noun", "trials_per_task": 10, "plan_only": True, "families": fam})
+    )
+    publish("quickstart", report, "make quickstart", readme=readme, results_dir=results)
+    text = readme.read_text()
+    row = "| quickstart (MiniLM-L6 + tiny CLIP, 30 episodes per task), unseen_verb_noun: 10 trials per task, plan only |"
+    assert row + " 62.5% | - |" in text
+    assert "| paper ERRA, unseen_verb_noun | 99% | 94% |" in text
+    assert check(readme, results) == []

@@ -275,10 +275,10 @@ def evaluate(cfg: EvalConfig) -> dict:
             f.flush()
             os.fsync(f.fileno())
             ran.append(row)
-            bar.set_postfix(
-                plan=f"{100 * sum(r['plan_success'] for r in ran) / len(ran):.0f}%",
-                task=f"{100 * sum(r['task_success'] for r in ran) / len(ran):.0f}%",
-            )
+            rates = {"plan": f"{100 * sum(r['plan_success'] for r in ran) / len(ran):.0f}%"}
+            if not cfg.plan_only:
+                rates["task"] = f"{100 * sum(r['task_success'] for r in ran) / len(ran):.0f}%"
+            bar.set_postfix(**rates)
             bar.update()
 
         if cfg.workers == 1:

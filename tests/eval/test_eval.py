@@ -251,3 +251,23 @@ def test_rerun_save_writes_one_recording_per_trial(tmp_path):
     evaluate(cfg)
     files = list((tmp_path / "rrd").glob("*.rrd"))
     assert [f.name for f in files] == ["grasp_knife_seed1.rrd"] and files[0].stat().st_size > 10_000
+
+
+def test_plan_only_never_runs_the_motor_policy(tmp_path, monkeypatch):
+    """``--plan-only``: plan success is measured, the motor policy never acts, task success is "not measured"."""
+    import erra_hub.eval.runner as runner
+
+    class MustNotAct(OracleSkills):
+        def action(self, episode, ctx, k, obs):
+            raise AssertionError("plan-only ran the motor policy")
+
+    monkeypatch.setattr(runner, "load_sides", lambda cfg: (OraclePlanner(), MustNotAct(), {}))
+    cfg = EvalConfig(
+        tasks=("open_drawer",), trials_per_task=2, workers=1, out=str(tmp_path / "ev"), plan_only=True
+    )
+    rep = evaluate(cfg)
+    tot = rep["families"]["total"]
+    assert rep["plan_only"] and tot["plan_success"] == 1.0
+    assert tot["task_success"] is None and tot["task_ci95"] is None
+    md = (tmp_path / "ev" / "report.md").read_text()
+    assert "not run: --plan-only" in md and "| 100.0% | - |" in md

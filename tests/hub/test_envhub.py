@@ -55,7 +55,7 @@ def test_envhub_task_choice_and_bad_input(local_hub):
     from erra_hub.hub.envhub import push_env
     from erra_hub.hub.envhub_env import make_env
 
-    with pytest.raises(ValueError, match="org/name"):
+    with pytest.raises(ValueError, match="namespace/name"):
         push_env("no-slash")
     with pytest.raises(ValueError, match="n_envs must be >= 1"):
         make_env(n_envs=0)

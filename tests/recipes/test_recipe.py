@@ -285,9 +285,10 @@ def _fine_sha(runner):
 def test_nothing_changed_every_stage_is_skipped(fake_recipe):
     fake, make = fake_recipe
     make(MICRO).run()
-    # push: 2 models + 2 datasets; evaluate: erra-eval, then the 2 model cards again with the report.
+    # push: 2 models + 2 datasets; evaluate: erra-eval (the main run and MICRO's extra "unseen" run), then the
+    # 2 model cards again with the report.
     assert Counter(fake.calls) == Counter(
-        {"erra-generate": 1, "erra-train-coarse": 1, "lerobot-train": 1, "erra-push": 6, "erra-eval": 1}
+        {"erra-generate": 1, "erra-train-coarse": 1, "lerobot-train": 1, "erra-push": 6, "erra-eval": 2}
     )
     fake.calls.clear()
     make(MICRO).run()
