@@ -348,3 +348,33 @@ def test_report_of_other_weights_is_refused(fake_recipe, tmp_path):
     (runner.fine_model() / "model.safetensors").write_text("retrained elsewhere")
     with pytest.raises(ValueError, match="does not describe this recipe's models.*--from evaluate"):
         runner.run("report", "report")
+
+
+def test_stage_progress_reaches_erra_run_s_output_and_the_log(tmp_path, capsys):
+    """``make quickstart > log`` shows each stage's progress lines; the stage log keeps everything."""
+    import sys
+
+    script = (
+        "print('noise'); print('[progress] gen: 1/2 ep (50.0%) | 1.0 ep/s | ETA 0:01'); print('more noise')"
+    )
+    runner = RecipeRunner(load_recipe("recipes/quickstart.yaml"), tmp_path / "out")
+    runner._run([sys.executable, "-c", script], tmp_path / "logs" / "generate.log")
+    out = capsys.readouterr().out
+    assert "generate: [progress] gen: 1/2 ep (50.0%) | 1.0 ep/s | ETA 0:01" in out
+    assert not [line for line in out.splitlines() if line.strip() in ("noise", "more noise")]
+    log = (tmp_path / "logs" / "generate.log").read_text()
+    assert "noise" in log and "more noise" in log and "[progress] gen: 1/2" in log
+
+
+def test_training_bars_are_echoed_at_most_every_interval(capsys):
+    from erra_hub.recipe import _ProgressEcho
+
+    echo = _ProgressEcho("train_coarse", every_s=0.0)
+    echo("Training:  35%|###5      | 845/2400 [11:22<23:22,  1.11step/s]\n")
+    echo("INFO step:2K smpl:77K loss:0.033\n")
+    assert capsys.readouterr().out == (
+        "    train_coarse: [progress] Training:  35%|###5      | 845/2400 [11:22<23:22,  1.11step/s]\n"
+    )
+    slow = _ProgressEcho("train_fine", every_s=3600.0)
+    slow("Training:  35%|###5      | 845/2400 [11:22<23:22,  1.11step/s]\n")
+    assert capsys.readouterr().out == ""
