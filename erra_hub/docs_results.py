@@ -83,6 +83,9 @@ def result_record(
     if summary is not None:
         record["stage_seconds"] = summary.get("stage_seconds")
         record["total_seconds"] = summary.get("total_seconds")
+        if summary.get("targets"):
+            record["targets"] = summary["targets"]
+            record["measured"] = summary.get("measured", {})
     record["report"] = report
     if extra_reports:
         record["extra_reports"] = dict(sorted(extra_reports.items()))
@@ -137,7 +140,24 @@ def render_table(record: dict) -> str:
             )
     lines = [f"| |{'|'.join(f' {h} ' for h in header[1:])}|", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
-    return "\n".join([caption, "", *lines])
+    return "\n".join([caption, "", *lines, *_footer(record)])
+
+
+def _footer(record: dict) -> list[str]:
+    """Stage times and the recipe's gates, when the run left them."""
+    out = []
+    stages = record.get("stage_seconds") or {}
+    if stages:
+        out.append("Stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items() if v is not None) + ".")
+    targets, measured = record.get("targets") or {}, record.get("measured") or {}
+    if targets:
+        gates = []
+        for key, goal in targets.items():
+            value = measured.get(key)
+            verdict = "not measured" if value is None else ("met" if value >= goal else "missed")
+            gates.append(f"{key} {_pct(value)} (gate {_pct(goal)}: {verdict})")
+        out.append("Gates: " + "; ".join(gates) + ".")
+    return ["", *out] if out else []
 
 
 def _pct(rate: float | None) -> str:

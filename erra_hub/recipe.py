@@ -544,6 +544,11 @@ class RecipeRunner:
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         print((self.eval_dir() / "report.md").read_text())
+        for key, goal in self.r.targets.items():
+            value = measured[key]
+            shown = "not measured" if value is None else f"{100 * value:.1f}%"
+            verdict = "met" if value is not None and value >= goal else "MISSED"
+            print(f"target {key}: {shown} (gate {100 * goal:.1f}%): {verdict}")
         return summary
 
     def _measured(self, target: str, total: dict) -> float | None:
