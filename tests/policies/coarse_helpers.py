@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import random
+
 import numpy as np
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -34,3 +36,25 @@ def batch_of(frames) -> dict:
 
 def random_depth(b: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(0.5, 1.3, (b, 240, 320)).astype(np.float32)
+
+
+def train_on_synthetic(policy, steps: int = 120, batch: int = 16) -> list[float]:
+    """Trains ``policy`` on the synthetic train seeds (even) as lerobot-train would; returns the losses."""
+    from erra_hub.policies.erra_coarse.synthetic import make_episodes
+
+    cfg = policy.config
+    train = [f for ep in make_episodes(40, seed=0) for f in ep if f.split == "train"]
+    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
+    scheduler = cfg.get_scheduler_preset().build(optimizer, steps)
+    rng = random.Random(0)
+    losses = []
+    policy.train()
+    for _ in range(steps):
+        loss, _ = policy.forward(batch_of(rng.sample(train, batch)))
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), cfg.optimizer_grad_clip_norm)
+        optimizer.step()
+        optimizer.zero_grad()
+        scheduler.step()
+        losses.append(loss.item())
+    return losses

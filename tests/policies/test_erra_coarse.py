@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from coarse_helpers import INPUTS, batch_of, random_depth, tiny_config  # noqa: E402
+from coarse_helpers import INPUTS, batch_of, random_depth, tiny_config, train_on_synthetic  # noqa: E402
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
@@ -48,23 +48,8 @@ def policy() -> ErraCoarsePolicy:
 def trained(tmp_path_factory):
     """A tiny planner trained on synthetic train seeds (even), ~15 s on one core."""
     torch.manual_seed(0)
-    train = [f for ep in make_episodes(40, seed=0) for f in ep if f.split == "train"]
-    cfg = tiny_config()
-    policy = ErraCoarsePolicy(cfg)
-    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
-    steps = 120
-    scheduler = cfg.get_scheduler_preset().build(optimizer, steps)
-    rng = random.Random(0)
-    losses = []
-    policy.train()
-    for _ in range(steps):
-        loss, _ = policy.forward(batch_of(rng.sample(train, 16)))
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.optimizer_grad_clip_norm)
-        optimizer.step()
-        optimizer.zero_grad()
-        scheduler.step()
-        losses.append(loss.item())
+    policy = ErraCoarsePolicy(tiny_config())
+    losses = train_on_synthetic(policy)
     return policy.eval(), losses
 
 

@@ -5,14 +5,13 @@ Offline: the weights come from the installed package (checked by sha256), never 
 
 from __future__ import annotations
 
-import random
 import sys
 import warnings
 
 import numpy as np
 import pytest
 import torch
-from coarse_helpers import INPUTS, batch_of, random_depth
+from coarse_helpers import INPUTS, batch_of, random_depth, train_on_synthetic
 
 from erra_hub.constants import NEXT_STEP_KEY
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
@@ -46,24 +45,9 @@ def one_thread():
 def trained():
     """A minilm planner trained on synthetic train seeds (the same budget as the tiny test's)."""
     torch.manual_seed(0)
-    train = [f for ep in make_episodes(40, seed=0) for f in ep if f.split == "train"]
-    cfg = minilm_config(lm_word_dropout=0.1)
-    policy = ErraCoarsePolicy(cfg)
-    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
-    steps = 120
-    scheduler = cfg.get_scheduler_preset().build(optimizer, steps)
-    rng = random.Random(0)
+    policy = ErraCoarsePolicy(minilm_config(lm_word_dropout=0.1))
     lm_before = {k: v.clone() for k, v in policy.model.language_model.state_dict().items()}
-    losses = []
-    policy.train()
-    for _ in range(steps):
-        loss, _ = policy.forward(batch_of(rng.sample(train, 16)))
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), cfg.optimizer_grad_clip_norm)
-        optimizer.step()
-        optimizer.zero_grad()
-        scheduler.step()
-        losses.append(loss.item())
+    losses = train_on_synthetic(policy)
     return policy.eval(), losses, lm_before
 
 
