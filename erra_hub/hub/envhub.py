@@ -9,13 +9,12 @@ layout of ``erra_hub.hub.push``), so that call resolves offline (``HF_HUB_OFFLIN
 
 from __future__ import annotations
 
-import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from erra_hub.hub import envhub_env
-from erra_hub.hub.push import _atomic_copytree, folder_revision, push_to_hub, repo_cache_dir
+from erra_hub.hub.push import publish_snapshot, push_to_hub, repo_cache_dir
 
 ENV_FILE = "env.py"
 REQUIREMENTS = ("erra-hub>=0.1.0", "lerobot>=0.6.1,<0.7", "gymnasium>=1.1", "pybullet>=3.2.7")
@@ -102,14 +101,7 @@ def push_env_local(repo_id: str) -> EnvPushResult:
     repo_dir = repo_cache_dir(repo_id, "model")  # checks the id; hf_hub_download's default repo type
     with tempfile.TemporaryDirectory() as staging:
         stage = build_env_repo(Path(staging) / "repo", repo_id)
-        revision = folder_revision(stage)
-        snapshot = repo_dir / "snapshots" / revision
-        if not snapshot.exists():
-            _atomic_copytree(stage, snapshot)
-        (repo_dir / "refs").mkdir(parents=True, exist_ok=True)
-        ref_tmp = repo_dir / "refs" / ".main.tmp"
-        ref_tmp.write_text(revision)
-        os.replace(ref_tmp, repo_dir / "refs" / "main")
+        revision, snapshot = publish_snapshot(stage, repo_dir)
     return EnvPushResult(repo_id, revision, snapshot)
 
 

@@ -93,6 +93,20 @@ def folder_revision(folder: Path) -> str:
     return h.hexdigest()
 
 
+def publish_snapshot(stage: Path, repo_dir: Path) -> tuple[str, Path]:
+    """Copies a staged folder into ``repo_dir/snapshots/<revision>`` (content-addressed, atomic) and points
+    ``refs/main`` at it atomically; returns (revision, snapshot)."""
+    revision = folder_revision(stage)
+    snapshot = repo_dir / "snapshots" / revision
+    if not snapshot.exists():
+        _atomic_copytree(stage, snapshot)
+    (repo_dir / "refs").mkdir(parents=True, exist_ok=True)
+    ref_tmp = repo_dir / "refs" / ".main.tmp"
+    ref_tmp.write_text(revision)
+    os.replace(ref_tmp, repo_dir / "refs" / "main")
+    return revision, snapshot
+
+
 def _atomic_copytree(src: Path, dst: Path) -> None:
     """Copies ``src`` to ``dst`` so that ``dst`` is either absent or complete (never half-written)."""
     dst.parent.mkdir(parents=True, exist_ok=True)
@@ -127,15 +141,8 @@ def push_local(
         shutil.copytree(folder, stage, ignore=shutil.ignore_patterns(".cache", "training_state"))
         if card is not None:
             (stage / "README.md").write_text(card)
-        revision = folder_revision(stage)
         repo_dir = repo_cache_dir(repo_id, repo_type)
-        snapshot = repo_dir / "snapshots" / revision
-        if not snapshot.exists():
-            _atomic_copytree(stage, snapshot)
-        (repo_dir / "refs").mkdir(parents=True, exist_ok=True)
-        ref_tmp = repo_dir / "refs" / ".main.tmp"
-        ref_tmp.write_text(revision)
-        os.replace(ref_tmp, repo_dir / "refs" / "main")
+        revision, snapshot = publish_snapshot(stage, repo_dir)
         home = None
         if repo_type == "dataset":
             home = lerobot_home() / repo_id
