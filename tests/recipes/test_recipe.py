@@ -104,6 +104,7 @@ def test_targets_must_name_a_metric_of_a_run(tmp_path, targets, match):
         load_recipe(path)
 
 
+@pytest.mark.timeout(1500)  # the whole pipeline for real: about 2 min alone, far longer on a shared machine
 def test_micro_recipe_end_to_end_offline(tmp_path, monkeypatch):
     import huggingface_hub.constants as hf_constants
     import lerobot.datasets.dataset_metadata as dataset_metadata
