@@ -6,18 +6,6 @@ import numpy as np
 import pytest
 
 
-@pytest.fixture
-def local_hub(tmp_path, monkeypatch):
-    import huggingface_hub.constants as hf_constants
-
-    cache = tmp_path / "hub"
-    monkeypatch.setenv("HF_HUB_CACHE", str(cache))
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setattr(hf_constants, "HF_HUB_CACHE", str(cache))
-    monkeypatch.setattr(hf_constants, "HF_HUB_OFFLINE", True)
-    return cache
-
-
 def test_push_env_then_lerobot_make_env_builds_the_erra_vector_env_offline(local_hub, capsys):
     from gymnasium.vector import SyncVectorEnv
     from lerobot.envs.factory import make_env

@@ -3,20 +3,6 @@ import pytest
 import torch
 
 
-@pytest.fixture
-def local_hub(tmp_path, monkeypatch):
-    import huggingface_hub.constants as hf_constants
-    import lerobot.datasets.dataset_metadata as dataset_metadata
-
-    cache = tmp_path / "hub"
-    monkeypatch.setenv("HF_HUB_CACHE", str(cache))
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setattr(hf_constants, "HF_HUB_CACHE", str(cache))
-    monkeypatch.setattr(hf_constants, "HF_HUB_OFFLINE", True)
-    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "lerobot")
-    return cache
-
-
 def test_policy_push_then_from_pretrained_by_repo_id_offline(tmp_path, local_hub):
     from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
     from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy

@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 
 import numpy as np
+import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
@@ -58,3 +59,12 @@ def train_on_synthetic(policy, steps: int = 120, batch: int = 16) -> list[float]
         scheduler.step()
         losses.append(loss.item())
     return losses
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """Tiny models at small batches run several times faster on one thread, above all on a busy machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from coarse_helpers import INPUTS, batch_of, random_depth, tiny_config, train_on_synthetic  # noqa: E402
+from coarse_helpers import INPUTS, batch_of, one_thread, random_depth, tiny_config, train_on_synthetic  # noqa: F401 - module-wide autouse fixture
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
@@ -27,15 +27,6 @@ from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     canonical_text,
 )
 from erra_hub.tasks.language import DONE, all_steps, is_step, split_plan
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny models at small batches run several times faster on one thread, above all on a busy machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

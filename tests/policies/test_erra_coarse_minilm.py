@@ -11,7 +11,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from coarse_helpers import INPUTS, batch_of, random_depth, train_on_synthetic
+from coarse_helpers import INPUTS, batch_of, one_thread, random_depth, train_on_synthetic  # noqa: F401 - module-wide autouse fixture
 
 from erra_hub.constants import NEXT_STEP_KEY
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
@@ -31,14 +31,6 @@ def minilm_config(**kwargs) -> ErraCoarseConfig:
     return ErraCoarseConfig(
         device="cpu", backbone="minilm", image_encoder="tiny", input_features=dict(INPUTS), **kwargs
     )
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
