@@ -37,8 +37,6 @@ class Episode:
             template_index = int(self.rng.integers(len(self.task.templates)))
         self.template = self.task.templates[template_index % len(self.task.templates)]
         self.instruction = self.task.instruction(world, template=self.template)
-        # A separate stream for sensor noise, so observing does not change the scene's randomness.
-        self.noise_rng = np.random.default_rng([self.seed, 7])
         self.primitives = 0
         self.failure: str | None = None
 
@@ -55,7 +53,11 @@ class Episode:
         return self.task.scene
 
     def observe(self) -> Observation:
-        return Observation(self.world.depth_m(self.noise_rng), self.world.tactile())
+        """The depth frame and tactile bit now. The frame's sensor noise is a function of the seed and the
+        physics-step count alone: observing draws nothing from the scene's randomness, and a frame
+        looks the same whether or not earlier frames were rendered."""
+        noise = np.random.default_rng([self.seed, 7, self.world.sim_steps])
+        return Observation(self.world.depth_m(noise), self.world.tactile())
 
     def execute(self, action) -> PrimitiveResult:
         result = self.world.execute(action)

@@ -2,6 +2,11 @@
 
 This is the reference closed loop (planner -> skill -> observe -> planner ...) with both sides
 scripted. The data generator records it; ``erra-oracle`` measures it.
+
+Both sides decide from the simulator's state, so the loop renders only the frames a hook receives: an
+``on_primitive`` hook gets the frame before every primitive, an ``on_decision`` hook the frame before
+every decision, and without hooks nothing is rendered. (The depth noise has its own stream, so skipping
+frames changes no trajectory.)
 """
 
 from __future__ import annotations
@@ -59,7 +64,9 @@ def run_oracle_episode(
     ep = Episode(world, task_id, seed)
     budget = decision_budget(len(ep.oracle_plan()))
     out = OracleEpisode(task_id, ep.seed, False)
-    obs = ep.observe()
+    observe_each_primitive = on_primitive is not None
+    observe_decisions = observe_each_primitive or on_decision is not None
+    obs = ep.observe() if observe_decisions else None
     for _ in range(budget):
         nxt = ep.oracle_next_step()
         if on_decision is not None:
@@ -75,7 +82,8 @@ def run_oracle_episode(
             ok = last and result.broken is None and skill_succeeded(world, ctx)
             if on_primitive is not None:
                 on_primitive(ep, obs, ctx, k, action, result, last, ok)
-            obs = ep.observe()
+            if observe_each_primitive or (observe_decisions and (last or result.broken)):
+                obs = ep.observe()
             if result.broken:
                 break
         if ep.failure:

@@ -70,5 +70,5 @@ class DepthCamera:
         zbuf = self.raw_zbuffer()
         depth = FAR_M * NEAR_M / (FAR_M - (FAR_M - NEAR_M) * zbuf)
         if rng is not None:
-            depth = depth + rng.normal(0.0, DEPTH_NOISE_STD_M, depth.shape)
+            depth = depth + DEPTH_NOISE_STD_M * rng.standard_normal(depth.shape, dtype=np.float32)
         return (np.round(depth * 1000.0) / 1000.0).astype(np.float32)

@@ -64,14 +64,13 @@ class Fixture:
 def _hull_shapes(client: int, points: np.ndarray, rgba) -> tuple[int, int]:
     hull = ConvexHull(points)
     verts = points[hull.vertices]
-    remap = {int(v): i for i, v in enumerate(hull.vertices)}
-    indices: list[int] = []
-    for simplex, eq in zip(hull.simplices, hull.equations, strict=True):
-        tri = [remap[int(v)] for v in simplex]
-        a, b, c = (verts[i] for i in tri)
-        if np.dot(np.cross(b - a, c - a), eq[:3]) < 0:  # outward winding
-            tri = [tri[0], tri[2], tri[1]]
-        indices.extend(tri)
+    remap = np.empty(len(points), dtype=np.int64)
+    remap[hull.vertices] = np.arange(len(hull.vertices))
+    tris = remap[hull.simplices]  # (F, 3) indices into verts
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), hull.equations[:, :3]) < 0
+    tris[inward] = tris[inward][:, [0, 2, 1]]  # outward winding
+    indices = tris.reshape(-1).tolist()
     col = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), physicsClientId=client)
     vis = p.createVisualShape(
         p.GEOM_MESH, vertices=verts.tolist(), indices=indices, rgbaColor=rgba, physicsClientId=client

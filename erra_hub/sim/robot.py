@@ -2,12 +2,22 @@
 
 Grasps are physical: the two fingers are position-driven with a bounded force and whatever they hold
 stays in the hand only through contact friction. Nothing is ever attached with a constraint.
+
+The camera sees the arm through its collision meshes (``lowpoly_panda_urdf``): the visual meshes of
+``pybullet_data``'s Panda have ~100k triangles, which cost more to load per episode and to render per
+frame than the whole table scene, while the depth camera resolves ~4 mm per pixel at the arm.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import os
+import re
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -24,8 +34,13 @@ ARM_FORCE_NM = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 HOME_JOINTS = (0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785)
 TRAVEL_Z_M = Z_LEVELS[-1]
 WAYPOINT_STEP_M = 0.012  # Cartesian spacing of IK waypoints (straight-line motion)
-STEPS_PER_WAYPOINT = 5
+STEPS_PER_WAYPOINT = 3
 YAW_STEP_PER_WAYPOINT = 0.12  # rad
+IK_ITERATIONS = 80
+IK_RESIDUAL = 1e-4  # 0.1 mm (warm-started from the current joints: converges in ~half the iterations)
+GRIPPER_CLOSE_STEPS, GRIPPER_OPEN_STEPS = 60, 40  # at most; the fingers move at <= 0.2 m/s
+GRIPPER_MIN_STEPS, GRIPPER_CHECK_STEPS = 12, 4
+FINGER_STOPPED_M_S = 0.005
 SAME_LEVEL_TOL_M = 0.004  # target z within this of the current z -> slide horizontally at that height
 
 _LOWER = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
@@ -41,6 +56,28 @@ class TcpPose:
     yaw_rad: float
 
 
+@functools.cache
+def lowpoly_panda_urdf() -> str:
+    """``pybullet_data``'s Panda with its collision meshes as visuals (same links, joints, dynamics).
+
+    Written once per machine into the temp dir (atomically: parallel workers may race), named by the
+    hash of its text so an updated ``pybullet_data`` gets its own file.
+    """
+    root = Path(pybullet_data.getDataPath()) / "franka_panda"
+    text = (root / "panda.urdf").read_text()
+    text = re.sub(r"package://meshes/visual/(\w+)\.obj", r"package://meshes/collision/\1.obj", text)
+    text = text.replace("package://", f"{root}/")
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    path = Path(tempfile.gettempdir()) / "erra_hub" / f"panda_lowpoly_{digest}.urdf"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".urdf")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    return str(path)
+
+
 def down_orientation(yaw_rad: float) -> tuple[float, float, float, float]:
     """Gripper pointing down; at yaw 0 the fingers close along world y, at yaw t across direction t."""
     return p.getQuaternionFromEuler([np.pi, 0.0, yaw_rad])
@@ -52,9 +89,8 @@ class PandaRobot:
     def __init__(self, client: int, step_fn: Callable[[int], None]):
         self.client = client
         self._step = step_fn
-        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
         self.body = p.loadURDF(
-            "franka_panda/panda.urdf",
+            lowpoly_panda_urdf(),
             basePosition=[0, 0, 0],
             useFixedBase=True,
             flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
@@ -121,8 +157,8 @@ class PandaRobot:
             upperLimits=_UPPER,
             jointRanges=_RANGES,
             restPoses=HOME_JOINTS,
-            maxNumIterations=80,
-            residualThreshold=1e-5,
+            maxNumIterations=IK_ITERATIONS,
+            residualThreshold=IK_RESIDUAL,
             physicsClientId=self.client,
         )
         return list(q[:7])
@@ -181,12 +217,26 @@ class PandaRobot:
                 break
 
     def set_gripper(self, closed: bool) -> None:
+        """Closes or opens the fingers and waits until they have stopped (closed on an object or at their
+        limit), at most ``GRIPPER_CLOSE_STEPS`` / ``GRIPPER_OPEN_STEPS`` physics steps."""
         if closed == self.gripper_closed:
             self._step(10)
             return
         self._command_fingers(closed)
-        self._step(60 if closed else 40)
+        budget = GRIPPER_CLOSE_STEPS if closed else GRIPPER_OPEN_STEPS
+        done = 0
+        while done < budget:
+            n = min(GRIPPER_CHECK_STEPS, budget - done)
+            self._step(n)
+            done += n
+            if done >= GRIPPER_MIN_STEPS and self._fingers_stopped():
+                break
         self.gripper_closed = closed
+
+    def _fingers_stopped(self) -> bool:
+        """The opening no longer changes (a held object may still slide the finger pair sideways)."""
+        states = p.getJointStates(self.body, FINGER_JOINTS, physicsClientId=self.client)
+        return abs(sum(s[1] for s in states)) < FINGER_STOPPED_M_S
 
     def execute(
         self,

@@ -30,6 +30,7 @@ from erra_hub.sim.robot import PandaRobot
 from erra_hub.tasks.actions import TargetPose, action_to_pose
 
 TIME_STEP_S = 1.0 / 240.0
+SOLVER_ITERATIONS = 30  # 20 lets the fingers sink ~1 cm into a grasped can over a close; 30 holds it
 TABLE_HALF = (0.75, 0.75, 0.3)  # table top at z = 0
 TABLE_CENTER = (0.4, 0.0, -0.3)
 FLOOR_Z = -0.05  # anything below this has fallen off the table or through it
@@ -69,7 +70,7 @@ class World:
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setPhysicsEngineParameter(
             fixedTimeStep=TIME_STEP_S,
-            numSolverIterations=60,
+            numSolverIterations=SOLVER_ITERATIONS,
             deterministicOverlappingPairs=1,
             physicsClientId=c,
         )

@@ -169,3 +169,31 @@ def test_skill_env_continue_task_goes_on_in_the_same_scene_after_a_success():
         assert not info["continued"] and info["seed"] == 8
     finally:
         env.close()
+
+
+def test_a_frame_does_not_depend_on_which_earlier_frames_were_rendered():
+    """The oracle loop renders only what its hooks receive; the decision frames must come out the same
+    whether or not the frames between them were rendered (and the episode itself is unchanged)."""
+    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.sim.world import World
+
+    world = World()
+    try:
+        runs = []
+        for with_primitive_hook in (False, True):
+            frames = []
+            r = run_oracle_episode(
+                world,
+                "put_into_drawer",
+                11,
+                on_decision=lambda ep, obs, nxt, plan, frames=frames: frames.append(obs.depth_m.copy()),
+                on_primitive=(lambda *a: None) if with_primitive_hook else None,
+            )
+            runs.append((r.steps, r.primitives, frames))
+        (steps_a, prims_a, frames_a), (steps_b, prims_b, frames_b) = runs
+        assert steps_a == steps_b and prims_a == prims_b and len(frames_a) == len(steps_a) > 2
+        for a, b in zip(frames_a, frames_b, strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert not np.array_equal(frames_a[0], frames_a[1])  # noisy frames of different states differ
+    finally:
+        world.close()

@@ -115,3 +115,43 @@ def test_camera_renders_requested_size():
         assert cam.depth_m().shape == (60, 80)
     finally:
         w.close()
+
+
+def test_closing_on_an_object_stops_once_the_fingers_have_stopped(world):
+    from erra_hub.sim import robot as R
+
+    world.add_object("can", "trash", (0.5, 0.0), 0.0, 1.0, key="can")
+    world.settle()
+    pos = world.position("can")
+    world.execute(pose_to_action(pos[0], pos[1], 0.04, 0.0, False))  # open, above the grasp height
+    before = world.sim_steps
+    world.robot.set_gripper(True)
+    used = world.sim_steps - before
+    assert R.GRIPPER_MIN_STEPS <= used < R.GRIPPER_CLOSE_STEPS  # stopped on the can, not at the budget
+    assert world.tactile() == 1
+    a = pose_to_action(pos[0], pos[1], 0.04, 0.0, True)
+    a[2] = len(Z_LEVELS) - 1
+    world.execute(a)
+    assert world.held_key() == "can" and world.is_lifted("can")  # the early stop still holds it
+
+
+def test_camera_sees_the_arm_through_its_collision_meshes(world):
+    shapes = p.getVisualShapeData(world.robot.body, physicsClientId=world.client)
+    files = {s[4].decode() for s in shapes if s[4]}
+    assert files and all("/meshes/collision/" in f for f in files)
+    # Only the visual meshes changed: every link, joint and collision mesh is pybullet_data's Panda.
+    import pybullet_data
+
+    urdf = f"{pybullet_data.getDataPath()}/franka_panda/panda.urdf"
+    ref = p.loadURDF(urdf, useFixedBase=True, physicsClientId=world.client)
+    assert p.getNumJoints(ref, physicsClientId=world.client) == p.getNumJoints(
+        world.robot.body, physicsClientId=world.client
+    )
+    for j in range(p.getNumJoints(ref, physicsClientId=world.client)):
+        assert (
+            p.getJointInfo(ref, j, physicsClientId=world.client)[1:]
+            == p.getJointInfo(world.robot.body, j, physicsClientId=world.client)[1:]
+        )
+        ref_col = p.getCollisionShapeData(ref, j, physicsClientId=world.client)
+        our_col = p.getCollisionShapeData(world.robot.body, j, physicsClientId=world.client)
+        assert [c[2:] for c in ref_col] == [c[2:] for c in our_col]
