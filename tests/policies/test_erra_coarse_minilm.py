@@ -145,6 +145,29 @@ def test_states_are_cached_per_instruction(trained):
     assert len(lm._cache) == 1 and torch.equal(again[1], first[0])
 
 
+def test_masked_variants_are_encoded_in_one_batch_and_match_alone(trained, monkeypatch):
+    policy, _, _ = trained
+    lm = policy.model.language_model
+    lm.clear_cache()
+    texts = ["Please [MASK] the apple", "[MASK] the knife", "Please cut the apple", "[MASK] the knife"]
+    calls = []
+    real_one, real_batch = lm._encode_one, lm._encode_batch
+    monkeypatch.setattr(lm, "_encode_one", lambda t: calls.append(("one", t)) or real_one(t))
+    monkeypatch.setattr(lm, "_encode_batch", lambda ts: calls.append(("batch", tuple(ts))) or real_batch(ts))
+    states, lengths = lm.encode(texts)
+    # The instruction alone (bit-exact, as at inference); the two masked forms together, once each.
+    assert calls == [
+        ("one", "Please cut the apple"),
+        ("batch", ("Please [MASK] the apple", "[MASK] the knife")),
+    ]
+    for i, text in enumerate(texts):
+        alone = real_one(text)
+        assert int(lengths[i]) == alone.shape[0]
+        torch.testing.assert_close(states[i, : alone.shape[0]], alone, atol=1e-5, rtol=1e-4)
+        assert not states[i, alone.shape[0] :].any()  # zero padding after the row's length
+    assert torch.equal(states[2, : int(lengths[2])], real_one("Please cut the apple"))
+
+
 def test_word_dropout_masks_words_only():
     g = torch.Generator().manual_seed(0)
     assert mask_words("Please cut the apple.", 0.0) == "Please cut the apple."

@@ -91,11 +91,14 @@ def load_minilm(folder: Path | None = None) -> tuple[nn.Module, object]:
     return model, tokenizer
 
 
+MASK_TOKEN = "[MASK]"  # BERT's mask token: what word dropout writes in place of a word
+
+
 def mask_words(
     text: str,
     p: float,
     generator: torch.Generator | None = None,
-    mask: str = "[MASK]",
+    mask: str = MASK_TOKEN,
     max_masked: int = 2,
 ) -> str:
     """Word dropout (Iyyer et al. 2015): each alphabetic word becomes ``mask`` with probability ``p``.
@@ -166,11 +169,40 @@ class FrozenLanguageEncoder(nn.Module):
         out = self.model(input_ids=ids.to(device)).last_hidden_state[0]
         return torch.cat([out.mean(0, keepdim=True), out], 0)
 
+    @torch.no_grad()
+    def _encode_batch(self, texts: list[str]) -> dict[str, Tensor]:
+        """``_encode_one`` for many texts in one padded forward pass (equal up to float rounding)."""
+        device = next(self.model.parameters()).device
+        x = self.tokenizer(texts, return_tensors="pt", padding=True)
+        if x["input_ids"].shape[1] > self.max_tokens:
+            warnings.warn(
+                f"instruction longer than max_instruction_tokens={self.max_tokens} WordPiece tokens; "
+                "truncated",
+                stacklevel=4,
+            )
+            x = {k: v[:, : self.max_tokens] for k, v in x.items()}
+        states = self.model(**{k: v.to(device) for k, v in x.items()}).last_hidden_state
+        out = {}
+        for i, text in enumerate(texts):
+            row = states[i, : int(x["attention_mask"][i].sum())]
+            out[text] = torch.cat([row.mean(0, keepdim=True), row], 0)
+        return out
+
     def encode(self, texts: list[str]) -> tuple[Tensor, Tensor]:
-        """Returns (states (B, L, hidden), lengths (B,)); rows zero-padded after their length."""
-        for text in texts:
-            if text not in self._cache:
+        """Returns (states (B, L, hidden), lengths (B,)); rows zero-padded after their length.
+
+        A text is encoded alone (its states are a function of the text only, bit for bit, as at
+        inference), except word-dropout variants (they hold ``[MASK]``, so they exist only in training):
+        those missing from the cache are encoded together in one padded batch, which is several times
+        faster and equal to encoding them alone up to float rounding.
+        """
+        missing = [t for t in dict.fromkeys(texts) if t not in self._cache]
+        masked = [t for t in missing if MASK_TOKEN in t]
+        for text in missing:
+            if MASK_TOKEN not in text:
                 self._cache[text] = self._encode_one(text)
+        if masked:
+            self._cache.update(self._encode_batch(masked))
         rows = [self._cache[t] for t in texts]
         lengths = torch.tensor([r.shape[0] for r in rows])
         width = int(lengths.max())
