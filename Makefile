@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: quickstart test install lint bench clean oracle viewer-check readme-images
+.PHONY: quickstart test install lint bench clean oracle viewer-check readme-images artifacts
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,11 @@ lint: $(STAMP)
 
 test: lint
 	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest tests
+
+# The regression artefacts under tests/artifacts/ (tests/regression_artifacts.py). Only for a change
+# that alters behaviour on purpose; ARGS=oracle or ARGS=policies regenerates one half.
+artifacts: $(STAMP)
+	HF_HUB_OFFLINE=1 $(BIN)/python tests/regression_artifacts.py $(ARGS)
 
 quickstart: $(STAMP)
 	HF_HUB_OFFLINE=1 $(BIN)/erra-run recipes/quickstart.yaml

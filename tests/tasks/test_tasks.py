@@ -34,7 +34,9 @@ def test_unknown_task_id_lists_valid_ids():
 
 @pytest.mark.parametrize("task_id", TASK_IDS)
 def test_oracle_reaches_success_on_two_seeds(world, task_id):
-    for seed in (1, 3):
+    # Seed 1 is replayed primitive by primitive against its stored trace, whose success is asserted
+    # (tests/test_regression.py); seed 3 here.
+    for seed in (3,):
         r = run_oracle_episode(world, task_id, seed)
         assert r.success, (task_id, seed, r.steps, r.failure)
         assert r.steps[-1] == DONE and all(is_step(s) for s in r.steps)

@@ -1,0 +1,72 @@
+"""Behaviour is unchanged: seeded outputs equal the stored artefacts bit for bit.
+
+A change that alters behaviour on purpose regenerates them (``make artifacts``, see
+``tests/regression_artifacts.py``) and says so in its commit message.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import regression_artifacts as ra
+
+from erra_hub.tasks import TASK_IDS
+
+REGENERATE = "if the change is intended, regenerate with `make artifacts` and say so in the commit"
+
+
+@pytest.fixture(scope="module")
+def world():
+    from erra_hub.sim.world import World
+
+    w = World()
+    yield w
+    w.close()
+
+
+@pytest.fixture(scope="module")
+def stored_traces() -> dict:
+    return json.loads(ra.ORACLE_TRACES.read_text())
+
+
+@pytest.fixture(scope="module")
+def policy_outputs() -> dict[str, np.ndarray]:
+    return ra.policy_outputs()
+
+
+def test_artifacts_cover_every_task(stored_traces):
+    assert tuple(stored_traces) == TASK_IDS
+    assert all(t["success"] for t in stored_traces.values())
+
+
+@pytest.mark.parametrize("task_id", TASK_IDS)
+def test_oracle_episode_matches_its_trace(world, stored_traces, task_id):
+    got, want = ra.oracle_trace(world, task_id), stored_traces[task_id]
+    for i, (g, w) in enumerate(zip(got["decisions"], want["decisions"], strict=False)):
+        assert g == w, f"{task_id}: decision {i} differs: {g} != {w}; {REGENERATE}"
+    assert got == want, f"{task_id}: trace differs; {REGENERATE}"
+
+
+def test_scene_depth_is_rendered_unchanged(world):
+    with np.load(ra.SCENE_DEPTH) as f:
+        stored = f["depth_mm"]
+    assert np.array_equal(ra.render_scene_depth(world), stored), REGENERATE
+
+
+def test_policy_outputs_match_the_artifacts(policy_outputs):
+    with np.load(ra.POLICIES) as f:
+        stored = {k: f[k] for k in f.files}
+    assert sorted(policy_outputs) == sorted(stored)
+    differ = [k for k in stored if not np.array_equal(policy_outputs[k], stored[k])]
+    assert not differ, f"outputs differ from tests/artifacts/policies.npz: {differ}; {REGENERATE}"
+
+
+def test_the_comparison_is_exact(policy_outputs):
+    """The stored logits are not all zeros or ties: a one-ulp change would be caught."""
+    with np.load(ra.POLICIES) as f:
+        logits = f["fine_image_logits"]
+    assert np.unique(logits).size > logits.size // 2
+    nudged = np.nextafter(logits, np.float32(np.inf))
+    assert not np.array_equal(nudged, policy_outputs["fine_image_logits"])
