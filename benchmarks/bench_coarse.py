@@ -39,7 +39,7 @@ import numpy as np
 import torch
 import yaml
 
-from erra_hub.constants import DEPTH_KEY, FAMILY_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY, TASK_ID_KEY
+from erra_hub.core.constants import DEPTH_KEY, FAMILY_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY, TASK_ID_KEY
 
 VARIANTS = {
     "erra": {},

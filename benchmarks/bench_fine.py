@@ -3,7 +3,7 @@
     python benchmarks/bench_fine.py --policy outputs/erra_fine_ppo/checkpoints/last/pretrained_model \
         --episodes-per-skill 20 --out outputs/bench_fine
 
-1. Per-skill success on test seeds (odd, ``erra_hub.seeds``): every test seed's skill episode is run
+1. Per-skill success on test seeds (odd, ``erra_hub.core.seeds``): every test seed's skill episode is run
    twice from the same start state, once by the scripted oracle (``info["oracle_action"]``) and
    once by the policy (``act``, deterministic); grouped by action-language template.
 2. Throughput: env-steps/s of the training stack (``GroupedSubprocVecEnv`` + ``VecErraFineObservation``)
@@ -30,10 +30,10 @@ import numpy as np
 import torch
 
 import erra_hub  # noqa: F401  (registers the envs)
+from erra_hub.core.language import TEMPLATES, Skill, parse_step
+from erra_hub.core.seeds import episode_seed
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
-from erra_hub.seeds import episode_seed
-from erra_hub.tasks.language import TEMPLATES, Skill, parse_step
 
 ENV_ID = "erra_hub/ErraSkill-v0"
 SKILLS = [s for s in Skill if s != Skill.DONE]

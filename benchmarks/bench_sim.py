@@ -22,8 +22,8 @@ TASKS = ("clean_table", "put_into_drawer", "cut_object", "pick_all_round")
 
 
 def _episodes(n: int, offset: int) -> int:
+    from erra_hub.core.seeds import episode_seed
     from erra_hub.eval.oracle import run_oracle_episode
-    from erra_hub.seeds import episode_seed
     from erra_hub.sim.world import World
 
     world = World()

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from erra_hub.eval.instructions import SPLITS
+from erra_hub.eval.instructions import INSTRUCTION_SPLITS
 from erra_hub.eval.report import FAMILY_ORDER, PAPER_TAB2, PAPER_TAB3
 from erra_hub.eval.runner import EvalConfig, evaluate
 from erra_hub.tasks import resolve_task_ids
@@ -30,7 +30,7 @@ PARAPHRASES = "paraphrases"
 
 
 def run(planners: dict[str, str], args) -> dict:
-    conditions = [*SPLITS, *([PARAPHRASES] if args.instructions else [])]
+    conditions = [*INSTRUCTION_SPLITS, *([PARAPHRASES] if args.instructions else [])]
     out: dict = {
         "trials_per_task": args.trials_per_task,
         "seed_start": args.seed_start,

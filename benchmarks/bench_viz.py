@@ -49,12 +49,11 @@ def per_frame_cost(
 ) -> dict:
     """The logger alone, on real depth images: process CPU (all threads) and main-thread CPU per frame."""
     from erra_hub.envs.episode import Episode
-    from erra_hub.viz.camera import CameraModel
     from erra_hub.viz.logger import EpisodeLogger, VizSink
 
     ep = Episode(world, task_id, seed)
     depths = [ep.observe().depth_m for _ in range(6)]  # distinct noise: distinct observations
-    camera = CameraModel.from_depth_camera(world.camera)
+    camera = world.camera.model
     out = Path(tempfile.mkdtemp(prefix="bench_viz_frame_")) / "frames.rrd"
     c0, t0 = time.process_time(), time.thread_time()
     with EpisodeLogger.open("frames", VizSink(save=out), camera=camera, depth_format=depth_format,

@@ -125,7 +125,7 @@ def _coarse_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
     import torch
     from lerobot.configs.types import FeatureType, PolicyFeature
 
-    from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, STATE_KEY
+    from erra_hub.core.constants import DEPTH_KEY, NEXT_STEP_KEY, STATE_KEY
     from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
     from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
 
@@ -168,7 +168,7 @@ def _coarse_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
 def _fine_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
     import torch
 
-    from erra_hub.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, STATE_KEY
+    from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, STATE_KEY
     from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
     from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 
@@ -197,8 +197,8 @@ def _fine_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
 def _heightmap_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
     import torch
 
+    from erra_hub.core.camera import CameraModel
     from erra_hub.policies.heightmap import HeightmapProjector
-    from erra_hub.viz.camera import CameraModel
 
     with torch.no_grad():
         heightmap = HeightmapProjector()(torch.from_numpy(depth_b)[:, None]).numpy()

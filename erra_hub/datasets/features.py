@@ -15,11 +15,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from erra_hub.constants import (
+from erra_hub.core.actions import ACTION_NAMES
+from erra_hub.core.constants import (
     ACTION_KEY,
     ACTION_LANGUAGE_KEY,
     DEPTH_HEIGHT,
     DEPTH_KEY,
+    DEPTH_MAX_MM,
+    DEPTH_UNIT,
     DEPTH_WIDTH,
     FAMILY_KEY,
     NEXT_STEP_KEY,
@@ -31,7 +34,6 @@ from erra_hub.constants import (
     TARGET_POSE_KEY,
     TASK_ID_KEY,
 )
-from erra_hub.tasks.actions import ACTION_NAMES
 
 COARSE = "coarse"
 ROLLOUTS = "rollouts"
@@ -46,8 +48,6 @@ EPISODE_SUCCESS_KEY = "episode_success"  # both: the whole oracle task episode s
 PRIMITIVE_INDEX_KEY = "primitive_index"  # rollouts: index of the primitive within its step (0, 1, ...)
 
 DEPTH_DTYPE = np.uint16
-DEPTH_UNIT = "mm"
-DEPTH_MAX_MM = np.iinfo(np.uint16).max
 
 
 def _string() -> dict:

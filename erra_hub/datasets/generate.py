@@ -24,6 +24,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from erra_hub.core.seeds import SEED_SPLITS
 from erra_hub.datasets.features import COARSE
 from erra_hub.datasets.spec import (
     DATASET_CHOICES,
@@ -35,7 +36,6 @@ from erra_hub.datasets.spec import (
     make_parts,
     shard_parts,
 )
-from erra_hub.seeds import SPLITS
 from erra_hub.tasks import resolve_task_ids
 
 
@@ -75,8 +75,8 @@ class GenerateConfig:
         if self.dataset not in DATASET_CHOICES:
             raise ValueError(f"--dataset must be one of {', '.join(DATASET_CHOICES)}, got {self.dataset!r}")
         resolve_task_ids(self.tasks)  # raises ValueError listing the valid ids
-        if self.split not in SPLITS:
-            raise ValueError(f"--split must be one of {', '.join(SPLITS)}, got {self.split!r}")
+        if self.split not in SEED_SPLITS:
+            raise ValueError(f"--split must be one of {', '.join(SEED_SPLITS)}, got {self.split!r}")
         for name in ("episodes_per_task", "workers", "num_shards", "episodes_per_part"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")

@@ -21,7 +21,7 @@ import shutil
 import warnings
 from pathlib import Path
 
-from erra_hub.constants import SEED_KEY, TASK_ID_KEY
+from erra_hub.core.constants import SEED_KEY, TASK_ID_KEY
 from erra_hub.datasets.cards import write_card
 from erra_hub.datasets.features import ROLLOUTS
 from erra_hub.datasets.spec import LEDGER_FILE, GenerationSpec, Layout, Part
@@ -86,7 +86,7 @@ def build_ledger(
         "command": command,
         "versions": versions,
         "seeds": {
-            "rule": "erra_hub.seeds.episode_seed(split, seed_start + i): train even, test odd",
+            "rule": "erra_hub.core.seeds.episode_seed(split, seed_start + i): train even, test odd",
             "first": spec.seed(0),
             "last": spec.seed(spec.episodes_per_task - 1),
         },

@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from erra_hub.constants import FPS, ROBOT_TYPE
+from erra_hub.core.constants import FPS, ROBOT_TYPE
 from erra_hub.datasets.features import COARSE, features_for
 from erra_hub.datasets.recorder import RecordedEpisode, record_episode
 from erra_hub.datasets.spec import PART_FILE, GenerationSpec, Layout, Part

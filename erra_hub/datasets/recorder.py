@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from erra_hub.constants import (
+from erra_hub.core.actions import action_to_pose
+from erra_hub.core.constants import (
     ACTION_KEY,
     ACTION_LANGUAGE_KEY,
     DEPTH_KEY,
@@ -23,6 +24,8 @@ from erra_hub.constants import (
     TARGET_POSE_KEY,
     TASK_ID_KEY,
 )
+from erra_hub.core.language import join_plan
+from erra_hub.core.seeds import split_of_seed
 from erra_hub.datasets.features import (
     DONE_KEY,
     EPISODE_SUCCESS_KEY,
@@ -33,10 +36,7 @@ from erra_hub.datasets.features import (
 )
 from erra_hub.envs.episode import Episode, Observation
 from erra_hub.eval.oracle import OracleEpisode, run_oracle_episode
-from erra_hub.seeds import split_of_seed
 from erra_hub.sim.world import PrimitiveResult, World
-from erra_hub.tasks.actions import action_to_pose
-from erra_hub.tasks.language import join_plan
 from erra_hub.tasks.skills import SkillContext
 
 

@@ -24,8 +24,8 @@ import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from erra_hub.core.seeds import SEED_SPLITS, episode_seed
 from erra_hub.datasets.features import COARSE, DATASET_NAMES, KINDS, ROLLOUTS
-from erra_hub.seeds import SPLITS, episode_seed
 from erra_hub.tasks import FAMILIES
 
 WORK_DIR_NAME = ".erra-generate"
@@ -53,8 +53,8 @@ class GenerationSpec:
             raise ValueError(f"kinds must be a non-empty subset of {KINDS}, got {self.kinds}")
         if len(self.repo_ids) != len(self.kinds):
             raise ValueError(f"one repo id per kind: kinds={self.kinds}, repo_ids={self.repo_ids}")
-        if self.split not in SPLITS:
-            raise ValueError(f"unknown split {self.split!r}; valid: {', '.join(SPLITS)}")
+        if self.split not in SEED_SPLITS:
+            raise ValueError(f"unknown split {self.split!r}; valid: {', '.join(SEED_SPLITS)}")
         if self.episodes_per_task < 1:
             raise ValueError(f"episodes_per_task must be >= 1, got {self.episodes_per_task}")
         if self.seed_start < 0:
@@ -69,7 +69,7 @@ class GenerationSpec:
         return self.repo_ids[self.kinds.index(kind)]
 
     def seed(self, episode: int) -> int:
-        """The seed of episode ``episode`` (0-based) of every task: the one seed rule of ``erra_hub.seeds``."""
+        """The seed of episode ``episode`` (0-based) of every task: the one seed rule of ``erra_hub.core.seeds``."""
         return episode_seed(self.split, self.seed_start + episode)
 
     @property

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from erra_hub.constants import OBS_DEPTH, OBS_TACTILE
-from erra_hub.sim.camera import CameraParams
+from erra_hub.core.camera import CameraParams
+from erra_hub.core.constants import OBS_DEPTH, OBS_TACTILE
 from erra_hub.sim.world import PrimitiveResult, World
 from erra_hub.tasks import FAMILIES, make_task
 from erra_hub.tasks.base import Task

@@ -22,7 +22,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION
 
 import erra_hub.policies  # noqa: F401  (registers the erra, erra_coarse and erra_fine policy types)
-from erra_hub.constants import DEPTH_HEIGHT, DEPTH_WIDTH
+from erra_hub.core.constants import DEPTH_HEIGHT, DEPTH_WIDTH
 from erra_hub.envs import env_fn
 from erra_hub.tasks import TASK_IDS
 

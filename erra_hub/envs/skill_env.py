@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from erra_hub.constants import OBS_ACTION_LANGUAGE
+from erra_hub.core.actions import action_to_pose, validate_action
+from erra_hub.core.constants import OBS_ACTION_LANGUAGE
+from erra_hub.core.language import DONE
 from erra_hub.envs.episode import Episode
 from erra_hub.envs.task_env import ErraEnvBase, erra_observation_space
 from erra_hub.tasks import resolve_task_ids
-from erra_hub.tasks.actions import action_to_pose, validate_action
-from erra_hub.tasks.language import DONE
 from erra_hub.tasks.skills import SkillContext, oracle_action, run_skill, skill_succeeded, start_skill
 
 AUX_SCALE_M = 0.25  # the auxiliary reward falls linearly to 0 at this distance from the oracle's target

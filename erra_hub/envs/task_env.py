@@ -6,12 +6,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from erra_hub.constants import DEPTH_HEIGHT, DEPTH_WIDTH, OBS_DEPTH, OBS_INSTRUCTION, OBS_TACTILE
+from erra_hub.core.actions import ACTION_NVEC, is_done_action, validate_action
+from erra_hub.core.camera import FAR_M
+from erra_hub.core.constants import DEPTH_HEIGHT, DEPTH_WIDTH, OBS_DEPTH, OBS_INSTRUCTION, OBS_TACTILE
 from erra_hub.envs.episode import Episode
-from erra_hub.sim.camera import FAR_M
 from erra_hub.sim.world import World
 from erra_hub.tasks import TASK_IDS, resolve_task_ids
-from erra_hub.tasks.actions import ACTION_NVEC, is_done_action, validate_action
 
 TEXT_CHARSET = "".join(chr(c) for c in range(32, 127))
 MAX_TEXT = 160
@@ -85,7 +85,7 @@ class ErraTaskEnv(ErraEnvBase):
 
     ## Action Space
     ``MultiDiscrete((24, 33, 8, 8, 2))``: x, y, z, yaw, close bins of one motion primitive
-    (``erra_hub.tasks.actions``), or ``DONE_ACTION`` (all -1): the agent's planner said "Done".
+    (``erra_hub.core.actions``), or ``DONE_ACTION`` (all -1): the agent's planner said "Done".
 
     ## Rewards
     1.0 on the primitive after which the task's success predicate first holds, else 0.

@@ -12,10 +12,10 @@ from typing import Protocol
 
 import numpy as np
 
+from erra_hub.core.language import DONE, is_step, parse_step
 from erra_hub.envs.episode import Episode, Observation
 from erra_hub.eval.oracle import decision_budget
 from erra_hub.eval.perturbations import Perturbation
-from erra_hub.tasks.language import DONE, is_step, parse_step
 from erra_hub.tasks.skills import SkillContext, oracle_action, start_skill
 
 

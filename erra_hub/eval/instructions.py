@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from erra_hub.core.language import UNSEEN_NOUNS, UNSEEN_VERBS
 from erra_hub.tasks import TASK_IDS
-from erra_hub.tasks.language import UNSEEN_NOUNS, UNSEEN_VERBS
 
-SPLITS = ("seen", "unseen_verb", "unseen_noun", "unseen_verb_noun")
+# Instruction splits of the generalisation table (not the train/test seed splits of core.seeds).
+INSTRUCTION_SPLITS = ("seen", "unseen_verb", "unseen_noun", "unseen_verb_noun")
 
 
 @dataclass
@@ -85,8 +86,8 @@ def make_instruction(
             words = user_file.nouns.get(name)
             phrasing = phrasing.format(obj=words[int(rng.integers(len(words)))] if words else name)
         return phrasing
-    if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; valid: {SPLITS}")
+    if split not in INSTRUCTION_SPLITS:
+        raise ValueError(f"unknown split {split!r}; valid: {INSTRUCTION_SPLITS}")
     text = base_instruction
     if split in ("unseen_verb", "unseen_verb_noun"):
         text = _replace_words(text, UNSEEN_VERBS, rng)

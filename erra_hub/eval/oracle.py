@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from erra_hub.core.language import DONE
 from erra_hub.envs.episode import Episode, Observation
 from erra_hub.sim.world import PrimitiveResult, World
-from erra_hub.tasks.language import DONE
 from erra_hub.tasks.skills import SkillContext, oracle_action, skill_succeeded, start_skill
 
 

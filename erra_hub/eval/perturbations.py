@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from erra_hub.core.actions import Z_LEVELS, action_to_pose
+from erra_hub.core.language import TRASH_CLASSES, Skill, Step
 from erra_hub.envs.episode import Episode, Observation
 from erra_hub.sim.objects import ROUND, TRASH
 from erra_hub.sim.scenes import add_object_on_free_spot
-from erra_hub.tasks.actions import Z_LEVELS, action_to_pose
-from erra_hub.tasks.language import TRASH_CLASSES, Skill, Step
 from erra_hub.tasks.skills import oracle_action, start_skill
 
 PERTURBATIONS = ("none", "slip", "human_add")

@@ -12,11 +12,11 @@ from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from erra_hub.eval.instructions import SPLITS, InstructionFile
+from erra_hub.core.seeds import episode_seed
+from erra_hub.eval.instructions import INSTRUCTION_SPLITS, InstructionFile
 from erra_hub.eval.perturbations import PERTURBATIONS, HumanAdd
 from erra_hub.eval.report import build_report, write_report
 from erra_hub.progress import Progress
-from erra_hub.seeds import episode_seed
 from erra_hub.tasks import FAMILIES
 
 AGENTS = ("erra", "infer_all")
@@ -45,8 +45,8 @@ class EvalConfig:
     def validate(self) -> None:
         if self.agent not in AGENTS:
             raise ValueError(f"unknown agent {self.agent!r}; valid: {AGENTS}")
-        if self.split not in SPLITS:
-            raise ValueError(f"unknown split {self.split!r}; valid: {SPLITS}")
+        if self.split not in INSTRUCTION_SPLITS:
+            raise ValueError(f"unknown split {self.split!r}; valid: {INSTRUCTION_SPLITS}")
         if self.perturbation not in PERTURBATIONS:
             raise ValueError(f"unknown perturbation {self.perturbation!r}; valid: {PERTURBATIONS}")
         if self.trials_per_task < 1:

@@ -6,39 +6,21 @@ policy's ``encoder=heightmap`` reads actions off it; the planner's ``depth_input
 its image encoder (on it an object is a blob of constant height wherever it stands, instead of a few
 pixels of depth change on a sloped table).
 
-The camera model is the simulator's nominal camera (``erra_hub.sim.camera`` constants), recomputed
-here with numpy so that the policies need no PyBullet.
+The camera model is the one of ``erra_hub.core.camera`` (the simulator's nominal camera, pure numpy),
+so the policies need no PyBullet.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
-from erra_hub.tasks.actions import X_BINS, X_MIN, X_STEP, Y_BINS, Y_MIN, Y_STEP
+from erra_hub.core.actions import X_BINS, X_MIN, X_STEP, Y_BINS, Y_MIN, Y_STEP
+from erra_hub.core.camera import camera_to_world, pixel_rays
 
-# Nominal camera (must match erra_hub/sim/camera.py; a test checks it against the simulator).
-CAM_EYE_M = (0.98, 0.0, 0.82)
-CAM_TARGET_M = (0.52, 0.0, 0.0)
-CAM_UP = (-1.0, 0.0, 0.0)
-CAM_FOV_DEG = 62.0
 CELLS_PER_BIN = 2  # heightmap resolution: 1 cm cells, pooled to the 2 cm action bins
 MAX_HEIGHT_M = 0.3
 HEIGHTMAP_UNIT_M = 0.1  # HeightmapProjector's output is height / HEIGHTMAP_UNIT_M
-
-
-def camera_to_world() -> np.ndarray:
-    """The 4x4 eye-to-world transform of the nominal camera (OpenGL convention, -z forward)."""
-    eye, target, up = (np.asarray(v, float) for v in (CAM_EYE_M, CAM_TARGET_M, CAM_UP))
-    f = target - eye
-    f /= np.linalg.norm(f)
-    s = np.cross(f, up)
-    s /= np.linalg.norm(s)
-    u = np.cross(s, f)
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = s, u, -f, eye
-    return m
 
 
 class HeightmapProjector(nn.Module):
@@ -58,13 +40,7 @@ class HeightmapProjector(nn.Module):
         """(3, h, w): the world displacement of each pixel's point per metre of depth (cached per size)."""
         key = (h, w, str(device))
         if key not in self._rays:
-            t = float(np.tan(np.radians(CAM_FOV_DEG) / 2))
-            u = (torch.arange(w, dtype=torch.float32) + 0.5) / w * 2 - 1
-            v = 1 - (torch.arange(h, dtype=torch.float32) + 0.5) / h * 2
-            cam = torch.stack(
-                [u.view(1, w).expand(h, w) * t * (w / h), v.view(h, 1).expand(h, w) * t, -torch.ones(h, w)]
-            )
-            self._rays[key] = torch.einsum("ij,jhw->ihw", self.cam2world[:3, :3].cpu(), cam).to(device)
+            self._rays[key] = torch.from_numpy(pixel_rays(h, w).copy()).to(device)
         return self._rays[key]
 
     def forward(self, depth_m: Tensor) -> Tensor:

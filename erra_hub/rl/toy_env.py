@@ -27,9 +27,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from erra_hub.constants import DEPTH_HEIGHT, DEPTH_WIDTH, OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_TACTILE
-from erra_hub.tasks.actions import ACTION_NVEC, X_BINS, Y_BINS
-from erra_hub.tasks.language import SKILL_LENGTH, parse_step
+from erra_hub.core.actions import ACTION_NVEC, X_BINS, Y_BINS
+from erra_hub.core.constants import DEPTH_HEIGHT, DEPTH_WIDTH, OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_TACTILE
+from erra_hub.core.language import SKILL_LENGTH, parse_step
 
 TOY_ENV_ID = "erra_hub/ToySkill-v0"
 TEXT_CHARSET = string.ascii_letters + string.digits + " "

@@ -13,7 +13,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from erra_hub.constants import OBS_DEPTH, OBS_TACTILE
+from erra_hub.core.constants import OBS_DEPTH, OBS_TACTILE
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import check_depth, downsample_depth
 from erra_hub.policies.erra_fine.text_encoder import ActionLanguageTokenizer

@@ -15,8 +15,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from erra_hub.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_TACTILE
-from erra_hub.seeds import episode_seed
+from erra_hub.core.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_TACTILE
+from erra_hub.core.seeds import episode_seed
 
 TEXT_BYTES_KEY = "action_language_bytes"
 TEXT_BYTES = 64  # ErraSkill-v0's Text(max_length=64)
@@ -78,7 +78,7 @@ class EncodeActionLanguage(gym.ObservationWrapper):
 
 
 class SplitSeeds(gym.Wrapper):
-    """Seeds every episode by the project's seed rule (``erra_hub.seeds``): train seeds are even.
+    """Seeds every episode by the project's seed rule (``erra_hub.core.seeds``): train seeds are even.
 
     Reset ``k`` of this env uses ``episode_seed(split, first_index + k * stride)``, so workers with
     ``first_index = rank`` and ``stride = n_workers`` never share an episode, and no training episode

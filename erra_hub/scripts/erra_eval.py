@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from erra_hub.eval.instructions import SPLITS
+from erra_hub.eval.instructions import INSTRUCTION_SPLITS
 from erra_hub.eval.perturbations import PERTURBATIONS
 from erra_hub.eval.runner import AGENTS, EvalConfig, evaluate
 from erra_hub.tasks import resolve_task_ids
@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--agent", default="erra", choices=AGENTS)
     ap.add_argument("--tasks", default="all")
     ap.add_argument("--trials-per-task", type=int, default=500)
-    ap.add_argument("--split", default="seen", choices=SPLITS)
+    ap.add_argument("--split", default="seen", choices=INSTRUCTION_SPLITS)
     ap.add_argument(
         "--instructions", default=None, help="JSON file of phrasings per task (overrides --split)"
     )

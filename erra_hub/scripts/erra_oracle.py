@@ -2,7 +2,7 @@
 
     erra-oracle --tasks all --episodes-per-task 100 --seed-start 0 --workers 2 --out report.json
 
-Episodes use test seeds (``erra_hub.seeds``): episode ``i`` of a task has seed ``episode_seed("test",
+Episodes use test seeds (``erra_hub.core.seeds``): episode ``i`` of a task has seed ``episode_seed("test",
 seed_start + i)``.
 """
 
@@ -16,8 +16,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from erra_hub.core.seeds import episode_seed
 from erra_hub.progress import Progress
-from erra_hub.seeds import episode_seed
 from erra_hub.tasks import FAMILIES, resolve_task_ids
 
 _WORLD = None

@@ -27,7 +27,7 @@ import math
 import sys
 from pathlib import Path
 
-from erra_hub.constants import SPLIT_KEY
+from erra_hub.core.constants import SPLIT_KEY
 
 TRAIN_SPLIT = "train"
 

@@ -77,7 +77,7 @@ def _logger_kwargs(args: argparse.Namespace) -> dict:
 
 
 def log_dataset(args: argparse.Namespace) -> str:
-    from erra_hub.viz.camera import CameraModel
+    from erra_hub.core.camera import CameraModel
     from erra_hub.viz.dataset import load_episode, log_dataset_episode
     from erra_hub.viz.logger import EpisodeLogger
 

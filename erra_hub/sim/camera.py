@@ -1,39 +1,17 @@
-"""The fixed top-down-ish depth camera with the per-episode randomisation of DESIGN section 3."""
+"""The fixed top-down-ish depth camera of DESIGN section 3, rendered by PyBullet.
+
+Its pose, randomisation and geometry are the one camera model of ``erra_hub.core.camera``.
+"""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
 
-from erra_hub.constants import DEPTH_HEIGHT, DEPTH_WIDTH
+from erra_hub.core.camera import FAR_M, NEAR_M, UP, CameraModel, CameraParams
+from erra_hub.core.constants import DEPTH_HEIGHT, DEPTH_WIDTH
 
-NEAR_M, FAR_M = 0.1, 2.5
-EYE_M = np.array([0.98, 0.0, 0.82])
-TARGET_M = np.array([0.52, 0.0, 0.0])
-UP = (-1.0, 0.0, 0.0)  # image top points away from the robot... towards -x: the robot is at the top
-FOV_DEG = 62.0
 DEPTH_NOISE_STD_M = 0.0015  # per-pixel Gaussian noise, then quantised to 1 mm (the dataset's unit)
-
-
-@dataclass(frozen=True)
-class CameraParams:
-    eye_m: tuple[float, float, float]
-    target_m: tuple[float, float, float]
-    fov_deg: float
-
-    @classmethod
-    def randomised(cls, rng: np.random.Generator) -> CameraParams:
-        """Camera position and look-at point +-2.5 mm per axis, field of view +-0.025 deg."""
-        eye = EYE_M + rng.uniform(-0.0025, 0.0025, 3)
-        target = TARGET_M + rng.uniform(-0.0025, 0.0025, 3)
-        fov = FOV_DEG + rng.uniform(-0.025, 0.025)
-        return cls(tuple(eye.tolist()), tuple(target.tolist()), float(fov))
-
-    @classmethod
-    def nominal(cls) -> CameraParams:
-        return cls(tuple(EYE_M.tolist()), tuple(TARGET_M.tolist()), FOV_DEG)
 
 
 class DepthCamera:
@@ -51,6 +29,11 @@ class DepthCamera:
         self.width, self.height = width, height
         self.view = p.computeViewMatrix(params.eye_m, params.target_m, UP)
         self.proj = p.computeProjectionMatrixFOV(params.fov_deg, width / height, NEAR_M, FAR_M)
+
+    @property
+    def model(self) -> CameraModel:
+        """This camera's geometry (pure numpy): intrinsics, pose and back-projection."""
+        return CameraModel(self.params, self.width, self.height)
 
     def raw_zbuffer(self) -> np.ndarray:
         """The bare ``getCameraImage`` call (the benchmark's reference)."""

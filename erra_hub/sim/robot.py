@@ -13,7 +13,7 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from erra_hub.tasks.actions import Z_LEVELS, TargetPose
+from erra_hub.core.actions import Z_LEVELS, TargetPose
 
 ARM_JOINTS = tuple(range(7))
 FINGER_JOINTS = (9, 10)

@@ -11,6 +11,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from erra_hub.core.language import (
+    CUTTABLES,
+    DRAWER_ITEMS,
+    NON_ROUND_DISTRACTORS,
+    ROUND_CLASSES,
+    TRASH_CLASSES,
+)
 from erra_hub.sim.objects import (
     CUTTABLE,
     DISTRACTOR,
@@ -22,13 +29,6 @@ from erra_hub.sim.objects import (
     TRASH,
 )
 from erra_hub.sim.world import World
-from erra_hub.tasks.language import (
-    CUTTABLES,
-    DRAWER_ITEMS,
-    NON_ROUND_DISTRACTORS,
-    ROUND_CLASSES,
-    TRASH_CLASSES,
-)
 
 SCENES = ("L1", "L2", "L3", "L4", "H1", "H2", "H3")
 SCALE_RANGE = (0.85, 1.15)

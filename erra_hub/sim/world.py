@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as p
 
+from erra_hub.core.actions import TargetPose, action_to_pose
 from erra_hub.sim.camera import CameraParams, DepthCamera
 from erra_hub.sim.objects import (
     CUTTABLE,
@@ -27,7 +28,6 @@ from erra_hub.sim.objects import (
     split_points,
 )
 from erra_hub.sim.robot import PandaRobot
-from erra_hub.tasks.actions import TargetPose, action_to_pose
 
 TIME_STEP_S = 1.0 / 240.0
 TABLE_HALF = (0.75, 0.75, 0.3)  # table top at z = 0

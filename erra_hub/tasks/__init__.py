@@ -1,6 +1,6 @@
 """ERRA's 17 tasks, the action-language grammar, the oracle and the scripted skills.
 
-``erra_hub.tasks.language`` and ``erra_hub.tasks.actions`` are pure Python (policies import them on
+``erra_hub.core.language`` and ``erra_hub.core.actions`` are pure Python (policies import them on
 machines without PyBullet). ``TASKS`` and the helpers below load the simulator lazily.
 """
 

@@ -12,10 +12,10 @@ from typing import ClassVar
 
 import numpy as np
 
+from erra_hub.core.language import DONE, Skill, parse_step, step
 from erra_hub.sim.objects import DRAWER_ITEM, KNIFE, ROUND, TRASH
 from erra_hub.sim.scenes import SceneSpec, build_scene
 from erra_hub.sim.world import World
-from erra_hub.tasks.language import DONE, Skill, parse_step, step
 from erra_hub.tasks.skills import CLOSED_DRAWER_MAX_M, OPEN_DRAWER_MIN_M, run_skill, skill_succeeded
 
 MAX_PLAN_LEN = 24

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from erra_hub.core.language import DONE, Skill, step
 from erra_hub.sim.objects import DRAWER_ITEM, KNIFE, ROUND, TRASH
 from erra_hub.sim.world import World
 from erra_hub.tasks.base import Symbolic, Task
-from erra_hub.tasks.language import DONE, Skill, step
 from erra_hub.tasks.skills import CLOSED_DRAWER_MAX_M, OPEN_DRAWER_MIN_M
 
 GRASP_KNIFE = "Grasp the knife"

@@ -11,11 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from erra_hub.core.actions import TRAVEL_Z_INDEX, YAW_STEP_RAD, Z_LEVELS, pose_to_action
+from erra_hub.core.language import KNIFE as KNIFE_NAME
+from erra_hub.core.language import Skill, Step, parse_step
 from erra_hub.sim.objects import CUTTABLE, HALF, HANDLE, KNIFE, KNIFE_BLADE_LINK, ROUND, TRASH
 from erra_hub.sim.world import World
-from erra_hub.tasks.actions import TRAVEL_Z_INDEX, YAW_STEP_RAD, Z_LEVELS, pose_to_action
-from erra_hub.tasks.language import KNIFE as KNIFE_NAME
-from erra_hub.tasks.language import Skill, Step, parse_step
 
 OPEN_DRAWER_MIN_M = 0.10  # "open": the tray is pulled out at least this far
 CLOSED_DRAWER_MAX_M = 0.012  # "closed"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from erra_hub.constants import (
+from erra_hub.core.constants import (
     ACTION_KEY,
     ACTION_LANGUAGE_KEY,
     DEPTH_KEY,

@@ -18,7 +18,6 @@ Both only read the objects they are handed, so this module imports nothing from 
 
 from __future__ import annotations
 
-from erra_hub.viz.camera import CameraModel
 from erra_hub.viz.logger import STEP_FAILED, STEP_SUCCESS, EpisodeLogger, plan_after
 
 
@@ -33,7 +32,7 @@ class OracleViz:
     def on_decision(self, ep, obs, next_step: str, remaining_plan: list[str]) -> None:
         self.decision += 1
         if self.decision == 0:
-            self.logger.set_camera(CameraModel.from_depth_camera(ep.world.camera))
+            self.logger.set_camera(ep.world.camera.model)
             self.logger.log_episode_info(
                 task_id=ep.task_id, seed=ep.seed, instruction=ep.instruction, source=self.source
             )
@@ -90,7 +89,7 @@ class EvalViz:
     def decision(self, i: int, instruction: str, text: str, obs) -> None:
         ep = self.episode
         if i == 0:
-            self.logger.set_camera(CameraModel.from_depth_camera(ep.world.camera))
+            self.logger.set_camera(ep.world.camera.model)
             self.logger.log_episode_info(
                 task_id=ep.task_id, seed=ep.seed, instruction=instruction, source=self.source
             )

@@ -6,7 +6,7 @@ calls ``log_step`` at every decision and every primitive::
     from erra_hub.viz import EpisodeLogger, VizSink
 
     with EpisodeLogger.open(f"{task_id}/seed{seed}", VizSink(save=path)) as viz:
-        viz.set_camera(CameraModel.from_depth_camera(world.camera))
+        viz.set_camera(world.camera.model)
         viz.log_episode_info(task_id=task_id, seed=seed, instruction=instruction)
         viz.log_step(decision=d, primitive=p, depth_m=obs.depth_m, tactile=obs.tactile,
                      instruction=instruction, action_language=step)          # a decision
@@ -27,10 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from erra_hub.tasks.actions import action_to_pose
+from erra_hub.core.actions import action_to_pose
+from erra_hub.core.camera import CameraModel
+from erra_hub.core.constants import DEPTH_MAX_MM
 from erra_hub.viz import blueprint as bp
 from erra_hub.viz._rerun import require_rerun
-from erra_hub.viz.camera import CameraModel
 
 APPLICATION_ID = "erra_hub"
 
@@ -58,7 +59,6 @@ DEPTH_FORMATS: tuple[str, ...] = ("png", "mm", "m")
 # zlib level 1, Huffman coding only, "sub" row filter: the depth's low bits are sensor noise, which
 # LZ77 matching cannot shrink; this is ~2x faster than OpenCV's defaults and 7% smaller (45 KiB/frame).
 PNG_COMPRESSION = 1
-DEPTH_MAX_MM = np.iinfo(np.uint16).max
 TABLE_Z_MIN_M = -0.02  # points below the table top (floor, far plane) are not logged
 APPROACH_M = 0.10  # length of the target arrow that comes down to the commanded TCP position
 YAW_ARROW_M = 0.06
@@ -340,7 +340,7 @@ class EpisodeLogger:
                 logger's own list of the ``action_language`` steps it was given.
             remaining_plan: steps still to come (an oracle's or an Infer-all plan), shown in the plan.
             action: (5,) discrete action bins (x, y, z, yaw, close).
-            target_pose: the commanded pose: an ``erra_hub.tasks.actions.TargetPose`` or (4,)
+            target_pose: the commanded pose: an ``erra_hub.core.actions.TargetPose`` or (4,)
                 x_m, y_m, z_m, yaw_rad; default: ``action_to_pose(action)``.
             events: event strings, ``"kind"`` or ``"kind: detail"``; kinds with a style are
                 ``success``, ``failure``, ``slip``, ``human_add`` (or ``object_added``), ``step_success``,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from erra_hub.constants import (
+from erra_hub.core.constants import (
     ACTION_KEY,
     ACTION_LANGUAGE_KEY,
     DEPTH_KEY,
@@ -15,9 +15,9 @@ from erra_hub.constants import (
     STATE_KEY,
     TARGET_POSE_KEY,
 )
+from erra_hub.core.seeds import episode_seed
 from erra_hub.datasets.features import coarse_features, depth_to_mm, features_for, rollout_features
 from erra_hub.datasets.spec import GenerationSpec, Layout, make_parts, shard_parts
-from erra_hub.seeds import episode_seed
 
 
 def spec(**kw) -> GenerationSpec:

@@ -9,7 +9,8 @@ import pytest
 import torch
 from dataset_helpers import EPISODES, TASKS, run_cli
 
-from erra_hub.constants import (
+from erra_hub.core.actions import action_to_pose
+from erra_hub.core.constants import (
     ACTION_KEY,
     ACTION_LANGUAGE_KEY,
     DEPTH_KEY,
@@ -21,6 +22,7 @@ from erra_hub.constants import (
     TARGET_POSE_KEY,
     TASK_ID_KEY,
 )
+from erra_hub.core.language import DONE, split_plan
 from erra_hub.datasets.features import (
     DONE_KEY,
     EPISODE_SUCCESS_KEY,
@@ -31,8 +33,6 @@ from erra_hub.datasets.features import (
     rollout_features,
 )
 from erra_hub.datasets.spec import LEDGER_FILE, WORK_DIR_NAME
-from erra_hub.tasks.actions import action_to_pose
-from erra_hub.tasks.language import DONE, split_plan
 
 REPO = {"coarse": "lab/erra-coarse-pairs", "rollouts": "lab/erra-rollouts"}
 DIRS = {"coarse": "erra-coarse-pairs", "rollouts": "erra-rollouts"}

@@ -16,7 +16,7 @@ import psutil  # a dev dependency (pyproject): these tests must run, not skip
 import pytest
 from dataset_helpers import run_cli
 
-from erra_hub.constants import SEED_KEY, TASK_ID_KEY
+from erra_hub.core.constants import SEED_KEY, TASK_ID_KEY
 from erra_hub.datasets.spec import LEDGER_FILE, WORK_DIR_NAME
 
 REPO = "lab/erra-coarse-pairs"

@@ -6,10 +6,10 @@ import re
 
 import pytest
 
+from erra_hub.core.language import UNSEEN_NOUNS, UNSEEN_VERBS
+from erra_hub.core.seeds import episode_seed
 from erra_hub.envs.episode import Episode
-from erra_hub.seeds import episode_seed
 from erra_hub.tasks import TASK_IDS
-from erra_hub.tasks.language import UNSEEN_NOUNS, UNSEEN_VERBS
 
 # Replacement words that are also ordinary words of the training templates, with the template that uses
 # them: "put" -> "place" and "place" -> "put" swap two seen verbs; "bin" -> "box" names the seen box.

@@ -4,16 +4,16 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import erra_hub  # noqa: F401  (registers the envs)
-from erra_hub.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_INSTRUCTION, OBS_TACTILE
-from erra_hub.tasks.actions import DONE_ACTION
-from erra_hub.tasks.language import is_step
+from erra_hub.core.actions import DONE_ACTION
+from erra_hub.core.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_INSTRUCTION, OBS_TACTILE
+from erra_hub.core.language import is_step
 
 
 def test_import_does_not_load_pybullet():
     import subprocess
     import sys
 
-    code = "import sys, erra_hub, erra_hub.tasks.language; print('pybullet' in sys.modules)"
+    code = "import sys, erra_hub, erra_hub.core.language; print('pybullet' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

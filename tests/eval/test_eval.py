@@ -2,6 +2,8 @@ import json
 
 import pytest
 
+from erra_hub.core.actions import TRAVEL_Z_INDEX, Z_LEVELS, pose_to_action
+from erra_hub.core.language import DONE
 from erra_hub.envs.episode import Episode
 from erra_hub.eval.agents import ErraAgent, InferAllAgent, OraclePlanner, OracleSkills
 from erra_hub.eval.instructions import InstructionFile, make_instruction
@@ -9,8 +11,6 @@ from erra_hub.eval.perturbations import HumanAdd, Slip
 from erra_hub.eval.report import build_report, wilson_interval
 from erra_hub.eval.runner import EvalConfig, evaluate
 from erra_hub.sim.world import World
-from erra_hub.tasks.actions import TRAVEL_Z_INDEX, Z_LEVELS, pose_to_action
-from erra_hub.tasks.language import DONE
 
 
 @pytest.fixture(scope="module")

@@ -16,8 +16,8 @@ import torch
 
 import erra_hub.envs.episode as episode_module
 import erra_hub.envs.task_env as task_env
-from erra_hub.seeds import episode_seed
-from erra_hub.tasks.language import DONE
+from erra_hub.core.language import DONE
+from erra_hub.core.seeds import episode_seed
 from erra_hub.tasks.skills import oracle_action, start_skill
 
 LIVE: dict = {}  # the episode being played, whichever harness built it

@@ -9,7 +9,7 @@ import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
+from erra_hub.core.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
 
 INPUTS = {

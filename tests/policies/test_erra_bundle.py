@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from erra_hub.tasks.actions import ACTION_NVEC, DONE_ACTION, TRAVEL_Z_INDEX
-from erra_hub.tasks.language import DONE
+from erra_hub.core.actions import ACTION_NVEC, DONE_ACTION, TRAVEL_Z_INDEX
+from erra_hub.core.language import DONE
 
 
 @pytest.fixture(scope="module")

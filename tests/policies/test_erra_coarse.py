@@ -17,7 +17,8 @@ import torch
 from coarse_helpers import INPUTS, batch_of, one_thread, random_depth, tiny_config, train_on_synthetic  # noqa: F401 - module-wide autouse fixture
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
+from erra_hub.core.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
+from erra_hub.core.language import DONE, all_steps, is_step, split_plan
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig, LinearSchedulerConfig
 from erra_hub.policies.erra_coarse.modeling_erra_coarse import CLIP_MEAN, CLIP_STD, ErraCoarsePolicy
 from erra_hub.policies.erra_coarse.synthetic import FEATURES, make_episodes
@@ -26,7 +27,6 @@ from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     build_tiny_tokenizer,
     canonical_text,
 )
-from erra_hub.tasks.language import DONE, all_steps, is_step, split_plan
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +114,7 @@ def test_image_crop_shows_clip_only_the_cropped_part():
 
 
 def test_height_input_is_flat_on_the_empty_table_and_raised_on_objects():
-    from erra_hub.sim.camera import CameraParams
+    from erra_hub.core.camera import CameraParams
     from erra_hub.sim.world import World
 
     policy = ErraCoarsePolicy(tiny_config(depth_input="height"))

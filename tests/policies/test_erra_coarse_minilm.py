@@ -13,7 +13,8 @@ import pytest
 import torch
 from coarse_helpers import INPUTS, batch_of, one_thread, random_depth, train_on_synthetic  # noqa: F401 - module-wide autouse fixture
 
-from erra_hub.constants import NEXT_STEP_KEY
+from erra_hub.core.constants import NEXT_STEP_KEY
+from erra_hub.core.language import is_step
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
 from erra_hub.policies.erra_coarse.language_model import (
     MINILM_SHA256,
@@ -24,7 +25,6 @@ from erra_hub.policies.erra_coarse.language_model import (
 )
 from erra_hub.policies.erra_coarse.modeling_erra_coarse import LANGUAGE_MODEL_DIR, ErraCoarsePolicy
 from erra_hub.policies.erra_coarse.synthetic import make_episodes
-from erra_hub.tasks.language import is_step
 
 
 def minilm_config(**kwargs) -> ErraCoarseConfig:

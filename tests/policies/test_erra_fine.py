@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from erra_hub.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, STATE_KEY
+from erra_hub.core.actions import ACTION_NVEC, action_to_pose
+from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, STATE_KEY
+from erra_hub.core.language import DONE, all_steps
 from erra_hub.policies.erra_fine.configuration_erra_fine import UNK_TOKEN, ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 from erra_hub.policies.erra_fine.text_encoder import ActionLanguageTokenizer, words
 from erra_hub.rl.toy_env import ToySkillEnv
-from erra_hub.tasks.actions import ACTION_NVEC, action_to_pose
-from erra_hub.tasks.language import DONE, all_steps
 
 STEPS = [s for s in all_steps() if s != DONE]
 # A tiny network (the transformers habit): the tests check behaviour, not capacity.

@@ -1,9 +1,9 @@
 import numpy as np
 import torch
 
+from erra_hub.core.actions import ACTION_NVEC
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
-from erra_hub.tasks.actions import ACTION_NVEC
 
 
 def test_heightmap_policy_round_trip_and_bc_loss(tmp_path):

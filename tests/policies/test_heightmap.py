@@ -1,19 +1,12 @@
 import numpy as np
 import torch
 
-from erra_hub.policies.heightmap import CAM_EYE_M, CAM_FOV_DEG, CAM_TARGET_M, CAM_UP, HeightmapProjector
-from erra_hub.tasks.actions import X_MIN, X_STEP, Y_MIN, Y_STEP
-
-
-def test_camera_constants_match_the_simulator():
-    from erra_hub.sim import camera
-
-    assert tuple(camera.EYE_M) == CAM_EYE_M and tuple(camera.TARGET_M) == CAM_TARGET_M
-    assert camera.UP == CAM_UP and camera.FOV_DEG == CAM_FOV_DEG
+from erra_hub.core.actions import X_MIN, X_STEP, Y_MIN, Y_STEP
+from erra_hub.policies.heightmap import HeightmapProjector
 
 
 def test_heightmap_puts_objects_at_their_bins_and_heights():
-    from erra_hub.sim.camera import CameraParams
+    from erra_hub.core.camera import CameraParams
     from erra_hub.sim.world import World
 
     w = World()

@@ -13,6 +13,8 @@ import torch
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from erra_hub.core.actions import ACTION_NVEC
+from erra_hub.core.seeds import episode_seed
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 from erra_hub.rl.sb3_policy import ErraFineActorCriticPolicy
@@ -20,8 +22,6 @@ from erra_hub.rl.toy_env import TOY_ENV_ID, ToySkillEnv
 from erra_hub.rl.train import FinePPOConfig, FinePPORun, train
 from erra_hub.rl.vec_obs import DEPTH_OBS, TOKENS_OBS, VecErraFineObservation, network_observation_space
 from erra_hub.rl.wrappers import SplitSeeds, decode_text, encode_text, make_skill_env
-from erra_hub.seeds import episode_seed
-from erra_hub.tasks.actions import ACTION_NVEC
 
 TOY = f"erra_hub.rl.toy_env:{TOY_ENV_ID}"
 TINY = dict(

@@ -33,9 +33,9 @@ def test_knife_not_held_does_not_cut(world):
     """A blade that touches the apple, its plane through the apple, cuts nothing while no hand holds it."""
     import pybullet as p
 
+    from erra_hub.core.actions import Z_LEVELS, pose_to_action
     from erra_hub.sim.objects import KNIFE_BLADE, KNIFE_BLADE_LINK
     from erra_hub.sim.world import CUT_TRIGGER_M
-    from erra_hub.tasks.actions import Z_LEVELS, pose_to_action
 
     world.add_object("knife", "knife", (0.45, -0.1), 0.0, 1.0, key="knife")
     world.settle()

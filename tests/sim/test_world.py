@@ -2,9 +2,10 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from erra_hub.sim.camera import CameraParams, DepthCamera
+from erra_hub.core.actions import Z_LEVELS, pose_to_action
+from erra_hub.core.camera import CameraParams
+from erra_hub.sim.camera import DepthCamera
 from erra_hub.sim.world import World
-from erra_hub.tasks.actions import Z_LEVELS, pose_to_action
 
 
 def _grasp(world: World, key: str, z: float) -> None:
@@ -115,3 +116,18 @@ def test_camera_renders_requested_size():
         assert cam.depth_m().shape == (60, 80)
     finally:
         w.close()
+
+
+def test_the_core_camera_model_is_the_one_pybullet_renders_with():
+    """PyBullet's view/projection matrices and ``core.camera`` agree for a randomised camera."""
+    params = CameraParams.randomised(np.random.default_rng(5))
+    cam = DepthCamera(-1, params)  # the matrices are pure functions of the parameters: no client
+    view = np.asarray(cam.view, np.float64).reshape(4, 4).T
+    proj = np.asarray(cam.proj, np.float64).reshape(4, 4).T
+    rot_gl = np.linalg.inv(view)
+    model = cam.model
+    rot, t = model.world_from_camera()
+    np.testing.assert_allclose(rot_gl[:3, 3], t, atol=1e-6)
+    np.testing.assert_allclose(rot_gl[:3, :3] @ np.diag([1.0, -1.0, -1.0]), rot, atol=1e-6)
+    assert abs(proj[1, 1] * cam.height / 2 - model.focal_px[1]) < 1e-3
+    assert abs(proj[0, 0] * cam.width / 2 - model.focal_px[0]) < 1e-3

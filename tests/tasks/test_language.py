@@ -1,7 +1,7 @@
 import pytest
 
-from erra_hub.tasks.actions import ACTION_NVEC, action_to_pose, pose_to_action, validate_action
-from erra_hub.tasks.language import (
+from erra_hub.core.actions import ACTION_NVEC, action_to_pose, pose_to_action, validate_action
+from erra_hub.core.language import (
     DONE,
     SKILL_LENGTH,
     Skill,

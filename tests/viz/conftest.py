@@ -81,7 +81,7 @@ def logged_episode(world, tmp_path_factory) -> LoggedEpisode:
 def _write_dataset(root, repo_id: str, features: dict, episodes: list[list[dict]]):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from erra_hub.constants import FPS, ROBOT_TYPE
+    from erra_hub.core.constants import FPS, ROBOT_TYPE
 
     ds = LeRobotDataset.create(
         repo_id, fps=FPS, features=features, root=root, robot_type=ROBOT_TYPE, use_videos=False

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from viz_helpers import column, read_rows
 
+from erra_hub.core.camera import CameraModel
 from erra_hub.scripts.erra_viz import main
 from erra_hub.viz import blueprint as bp
 from erra_hub.viz import logger as viz_logger
-from erra_hub.viz.camera import CameraModel
 
 
 def test_episode_command(tmp_path, capsys):
@@ -75,7 +75,7 @@ def test_camera_backprojection_matches_the_scene(world):
     from erra_hub.envs.episode import Episode
 
     ep = Episode(world, "grasp_on_table", 1)
-    cam = CameraModel.from_depth_camera(world.camera)
+    cam = world.camera.model
     pts = cam.backproject(ep.observe().depth_m, stride=2)
     on_table = pts[(np.abs(pts[:, 0] - 0.4) < 0.7) & (np.abs(pts[:, 1]) < 0.7) & (pts[:, 2] < 0.05)]
     assert abs(np.median(on_table[:, 2])) < 0.002
@@ -84,7 +84,7 @@ def test_camera_backprojection_matches_the_scene(world):
         near = pts[np.linalg.norm(pts[:, :2] - (lo[:2] + hi[:2]) / 2, axis=1) < 0.01]
         assert abs(near[:, 2].max() - hi[2]) < 0.01, key
     # The oracle's grasp target (the 3D view's arrow) sits on the object's points of the cloud.
-    from erra_hub.tasks.actions import action_to_pose
+    from erra_hub.core.actions import action_to_pose
     from erra_hub.tasks.skills import oracle_action, start_skill
 
     ctx = start_skill(world, ep.oracle_next_step())
@@ -94,7 +94,8 @@ def test_camera_backprojection_matches_the_scene(world):
     assert (near[:, 2] > 0.01).any() and near[:, 2].max() > grasp.z_m
     rot, _ = cam.world_from_camera()
     np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-6)
-    assert np.abs(CameraModel.nominal().view - cam.view).max() < 0.01  # randomisation is millimetres
+    nominal_eye = CameraModel.nominal().world_from_camera()[1]
+    assert np.abs(nominal_eye - cam.world_from_camera()[1]).max() < 0.01  # randomisation is millimetres
     with pytest.raises(ValueError, match="depth must have shape"):
         cam.backproject(np.zeros((10, 10)))
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from viz_helpers import column, read_rows
 
-from erra_hub.constants import ACTION_KEY, DEPTH_KEY, STATE_KEY
+from erra_hub.core.constants import ACTION_KEY, DEPTH_KEY, STATE_KEY
 from erra_hub.scripts.erra_viz import main
 from erra_hub.viz import blueprint as bp
 from erra_hub.viz.dataset import COARSE, ROLLOUTS, dataset_kind

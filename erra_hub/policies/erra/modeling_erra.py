@@ -15,11 +15,11 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import OBS_STATE
 from torch import Tensor, nn
 
-from erra_hub.constants import DEPTH_KEY
+from erra_hub.core.actions import DONE_ACTION, TRAVEL_Z_INDEX, pose_to_action
+from erra_hub.core.constants import DEPTH_KEY
+from erra_hub.core.language import DONE, SKILL_LENGTH, is_step, parse_step
 from erra_hub.policies.erra.configuration_erra import ErraConfig
 from erra_hub.policies.loading import load_policy
-from erra_hub.tasks.actions import DONE_ACTION, TRAVEL_Z_INDEX, pose_to_action
-from erra_hub.tasks.language import DONE, SKILL_LENGTH, is_step, parse_step
 
 HOLD_XY_M = (0.44, 0.0)
 

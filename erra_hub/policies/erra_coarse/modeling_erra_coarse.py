@@ -44,6 +44,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import OBS_STATE
 from torch import Tensor, nn
 
+from erra_hub.core.language import all_steps, split_plan
 from erra_hub.policies.checks import all_finite
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import MINILM, TINY, ErraCoarseConfig
 from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
@@ -52,7 +53,6 @@ from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     canonical_text,
 )
 from erra_hub.policies.heightmap import HEIGHTMAP_UNIT_M, HeightmapProjector
-from erra_hub.tasks.language import all_steps, split_plan
 
 T = TypeVar("T", bound="ErraCoarsePolicy")
 logger = logging.getLogger(__name__)

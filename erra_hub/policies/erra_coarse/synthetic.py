@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from erra_hub.constants import (
+from erra_hub.core.constants import (
     DEPTH_HEIGHT,
     DEPTH_KEY,
     DEPTH_WIDTH,
@@ -33,7 +33,7 @@ from erra_hub.constants import (
     STATE_KEY,
     TASK_ID_KEY,
 )
-from erra_hub.tasks.language import DONE, Skill, join_plan, step
+from erra_hub.core.language import DONE, Skill, join_plan, step
 
 FEATURES: dict[str, dict] = {
     DEPTH_KEY: {

@@ -18,7 +18,7 @@ import string
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
-from erra_hub.tasks.language import (
+from erra_hub.core.language import (
     DONE,
     PLAN_SEPARATOR,
     TEMPLATES,

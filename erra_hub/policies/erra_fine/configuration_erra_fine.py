@@ -9,8 +9,8 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from erra_hub.constants import ACTION_LANGUAGE_KEY, DEPTH_HEIGHT, DEPTH_KEY, DEPTH_WIDTH
-from erra_hub.tasks.actions import ACTION_NVEC
+from erra_hub.core.actions import ACTION_NVEC
+from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_HEIGHT, DEPTH_KEY, DEPTH_WIDTH
 
 PAD_TOKEN = "<pad>"
 UNK_TOKEN = "<unk>"
@@ -19,12 +19,12 @@ UNK_TOKEN = "<unk>"
 def grammar_vocab() -> list[str]:
     """The word vocabulary of the action-language grammar: ``[<pad>, <unk>, *sorted words]``.
 
-    Built from ``erra_hub.tasks.language.all_steps()`` so that every valid step tokenises without
+    Built from ``erra_hub.core.language.all_steps()`` so that every valid step tokenises without
     ``<unk>``. A trained policy stores its vocabulary in its config, so it keeps loading and
     tokenising identically even if the grammar later grows.
     """
+    from erra_hub.core.language import all_steps
     from erra_hub.policies.erra_fine.text_encoder import words
-    from erra_hub.tasks.language import all_steps
 
     vocab = sorted({w for s in all_steps() for w in words(s)})
     return [PAD_TOKEN, UNK_TOKEN, *vocab]

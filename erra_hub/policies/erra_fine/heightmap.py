@@ -20,11 +20,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from erra_hub.core.actions import X_BINS, Y_BINS
 from erra_hub.policies.heightmap import (
     CELLS_PER_BIN,
     HeightmapProjector,
 )
-from erra_hub.tasks.actions import X_BINS, Y_BINS
 
 
 class _SpatialActionHead(nn.Module):

@@ -18,11 +18,11 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
-from erra_hub.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY
+from erra_hub.core.actions import ACTION_NAMES
+from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY
 from erra_hub.policies.checks import all_finite
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.text_encoder import ActionLanguageEncoder, ActionLanguageTokenizer
-from erra_hub.tasks.actions import ACTION_NAMES
 
 
 def downsample_depth(depth_m: Tensor, size: tuple[int, int]) -> Tensor:

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from erra_hub.tasks.language import DONE, parse_step
+from erra_hub.core.language import DONE, parse_step
 
 _WORD_RE = re.compile(r"[a-z]+")
 

@@ -1,10 +1,13 @@
-"""Feature keys and shapes shared by environments, datasets and policies (one spelling each)."""
+"""Feature keys, shapes and units shared by environments, datasets and policies (one spelling each)."""
 
 from __future__ import annotations
 
 # Camera (DESIGN section 3): depth in metres, float32, H x W.
 DEPTH_HEIGHT = 240
 DEPTH_WIDTH = 320
+# Stored depth (datasets, Rerun): uint16 millimetres, lossless on the simulator's 1 mm grid.
+DEPTH_UNIT = "mm"
+DEPTH_MAX_MM = 65535  # np.iinfo(np.uint16).max
 
 # Gymnasium observation keys (both envs).
 OBS_DEPTH = "depth"  # (H, W) float32 metres

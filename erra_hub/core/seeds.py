@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-SPLITS = ("train", "test")
+SEED_SPLITS = ("train", "test")  # episode seeds (not the instruction splits of eval.instructions)
 
 
 def episode_seed(split: str, index: int) -> int:
     """The seed of the ``index``-th episode of a split (``index >= 0``)."""
-    if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; valid: {SPLITS}")
+    if split not in SEED_SPLITS:
+        raise ValueError(f"unknown split {split!r}; valid: {SEED_SPLITS}")
     if index < 0:
         raise ValueError(f"episode index must be >= 0, got {index}")
     return 2 * index + (0 if split == "train" else 1)
