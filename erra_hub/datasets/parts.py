@@ -103,64 +103,18 @@ def write_part(
     copy is kept and this one is discarded (both hold the same seeded episodes).
     """
     import datasets
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     datasets.disable_progress_bars()
     t0, started = time.perf_counter(), time.time()
-    tmp = layout.parts / f"{TMP_PREFIX}{part.name}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    writers: dict[str, LeRobotDataset] = {}
-    entries: list[dict] = []
-    counts = {k: {"episodes": 0, "frames": 0} for k in spec.kinds}
+    tmp = _fresh_tmp_dir(layout, part)
+    writers: dict = {}
     try:
-        for kind in spec.kinds:
-            writers[kind] = LeRobotDataset.create(
-                f"{spec.repo_id(kind)}-{part.name}",
-                fps=FPS,
-                features=features_for(kind),
-                root=tmp / kind,
-                robot_type=ROBOT_TYPE,
-                use_videos=False,
-                video_backend="pyav",  # nothing is decoded (image features); skips the torchcodec probe
-            )
-        for episode in range(part.start, part.stop):
-            seed = spec.seed(episode)
-            try:
-                rec = record(world, part.task_id, seed)
-            except Exception as e:  # a crashed episode is recorded with its reason, never kept
-                rec = RecordedEpisode(
-                    part.task_id, seed, spec.split, failure=f"error: {type(e).__name__}: {e}"
-                )
-            entry = _episode_entry(rec, episode)
-            for kind, ds in writers.items():
-                entry[f"{kind}_episode"] = None
-                if not _keep(kind, rec, spec):
-                    continue
-                frames = rec.coarse if kind == COARSE else rec.rollouts
-                for frame in frames:
-                    ds.add_frame(frame)
-                ds.save_episode()
-                entry[f"{kind}_episode"] = counts[kind]["episodes"]
-                counts[kind]["episodes"] += 1
-                counts[kind]["frames"] += len(frames)
-            entries.append(entry)
-            if on_episode is not None:
-                on_episode(
-                    EpisodeDone(
-                        part.index, part.task_id, seed, rec.success, len(rec.coarse), len(rec.rollouts)
-                    )
-                )
-    finally:
-        errors = []
-        for ds in writers.values():
-            try:
-                ds.finalize()
-            except Exception as e:  # keep finalizing the others; the first error is raised below
-                errors.append(e)
-        if errors and not isinstance(errors[0], KeyboardInterrupt):
-            raise errors[0]
+        _open_writers(spec, part, tmp, writers)
+        entries, counts = _write_episodes(world, spec, part, writers, on_episode, record)
+    except BaseException as e:
+        _finalize_all(writers, pending=e)
+        raise
+    _finalize_all(writers)
     ledger = {
         "part": part.to_dict(),
         "episodes": entries,
@@ -171,6 +125,93 @@ def write_part(
         "pid": os.getpid(),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # kB on Linux
     }
+    return _commit(tmp, layout, part, ledger)
+
+
+def _fresh_tmp_dir(layout: Layout, part: Part) -> Path:
+    """This process's empty temporary directory for ``part`` (one left by an earlier run is removed)."""
+    tmp = layout.parts / f"{TMP_PREFIX}{part.name}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    return tmp
+
+
+def _open_writers(spec: GenerationSpec, part: Part, tmp: Path, writers: dict) -> None:
+    """Creates one LeRobot dataset per kind under ``tmp``, into ``writers`` (filled one by one, so that
+    the caller finalizes those already created if a later one fails)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    for kind in spec.kinds:
+        writers[kind] = LeRobotDataset.create(
+            f"{spec.repo_id(kind)}-{part.name}",
+            fps=FPS,
+            features=features_for(kind),
+            root=tmp / kind,
+            robot_type=ROBOT_TYPE,
+            use_videos=False,
+            video_backend="pyav",  # nothing is decoded (image features); skips the torchcodec probe
+        )
+
+
+def _write_episodes(
+    world: World,
+    spec: GenerationSpec,
+    part: Part,
+    writers: dict,
+    on_episode: Callable[[EpisodeDone], None] | None,
+    record: Callable[[World, str, int], RecordedEpisode],
+) -> tuple[list[dict], dict[str, dict[str, int]]]:
+    """Records the part's episodes and saves the kept ones; returns the ledger entries and the counts."""
+    entries: list[dict] = []
+    counts = {k: {"episodes": 0, "frames": 0} for k in spec.kinds}
+    for episode in range(part.start, part.stop):
+        seed = spec.seed(episode)
+        try:
+            rec = record(world, part.task_id, seed)
+        except Exception as e:  # a crashed episode is recorded with its reason, never kept
+            rec = RecordedEpisode(part.task_id, seed, spec.split, failure=f"error: {type(e).__name__}: {e}")
+        entry = _episode_entry(rec, episode)
+        for kind, ds in writers.items():
+            entry[f"{kind}_episode"] = None
+            if not _keep(kind, rec, spec):
+                continue
+            frames = rec.coarse if kind == COARSE else rec.rollouts
+            for frame in frames:
+                ds.add_frame(frame)
+            ds.save_episode()
+            entry[f"{kind}_episode"] = counts[kind]["episodes"]
+            counts[kind]["episodes"] += 1
+            counts[kind]["frames"] += len(frames)
+        entries.append(entry)
+        if on_episode is not None:
+            on_episode(
+                EpisodeDone(part.index, part.task_id, seed, rec.success, len(rec.coarse), len(rec.rollouts))
+            )
+    return entries, counts
+
+
+def _finalize_all(writers: dict, pending: BaseException | None = None) -> None:
+    """Finalizes every dataset (mandatory: LeRobot writes the parquet footers there), even after one fails.
+
+    Raises the first finalize error, unless an exception is already propagating (``pending``): that one
+    must surface, so the finalize errors are added to it as notes instead of replacing it.
+    """
+    errors = []
+    for ds in writers.values():
+        try:
+            ds.finalize()
+        except Exception as e:  # keep finalizing the others
+            errors.append(e)
+    if pending is not None:
+        for e in errors:
+            pending.add_note(f"while handling it, finalize() also failed: {type(e).__name__}: {e}")
+    elif errors:
+        raise errors[0]
+
+
+def _commit(tmp: Path, layout: Layout, part: Part, ledger: dict) -> dict:
+    """Writes ``part.json`` last, then renames the directory into place (the atomic commit)."""
     _write_json_atomic(tmp / PART_FILE, ledger)
     try:
         os.rename(tmp, layout.part_dir(part))

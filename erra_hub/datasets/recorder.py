@@ -1,5 +1,5 @@
 """Records one oracle task episode as LeRobot frames: a coarse pair per decision, a rollout frame per
-primitive. The loop itself is ``erra_hub.eval.oracle.run_oracle_episode`` (the same one ``erra-oracle``
+primitive. The loop itself is ``erra_hub.envs.oracle.run_oracle_episode`` (the same one ``erra-oracle``
 measures); this module only listens to its hooks.
 """
 
@@ -35,7 +35,7 @@ from erra_hub.datasets.features import (
     depth_to_mm,
 )
 from erra_hub.envs.episode import Episode, Observation
-from erra_hub.eval.oracle import OracleEpisode, run_oracle_episode
+from erra_hub.envs.oracle import OracleEpisode, run_oracle_episode
 from erra_hub.sim.world import PrimitiveResult, World
 from erra_hub.tasks.skills import SkillContext
 

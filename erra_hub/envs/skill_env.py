@@ -117,9 +117,9 @@ class ErraSkillEnv(ErraEnvBase):
             nxt = ep.oracle_next_step()
             if nxt == DONE:
                 break
-            ctx, results = run_skill(self.world, nxt)
-            if results and results[-1][1].broken:
-                ep.failure = results[-1][1].broken
+            ctx, done = run_skill(self.world, nxt)
+            if done and done[-1].result.broken:
+                ep.failure = done[-1].result.broken
                 break
             if not skill_succeeded(self.world, ctx):
                 break

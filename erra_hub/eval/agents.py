@@ -14,9 +14,9 @@ import numpy as np
 
 from erra_hub.core.language import DONE, is_step, parse_step
 from erra_hub.envs.episode import Episode, Observation
-from erra_hub.eval.oracle import decision_budget
+from erra_hub.envs.oracle import decision_budget
 from erra_hub.eval.perturbations import Perturbation
-from erra_hub.tasks.skills import SkillContext, oracle_action, start_skill
+from erra_hub.tasks.skills import ExecutedPrimitive, SkillContext, oracle_action, run_primitives, start_skill
 
 
 # ------------------------------------------------------------------------------------------------
@@ -99,16 +99,14 @@ def _execute_step(
 ) -> Observation:
     """Runs one action-language step: its fixed number of primitives, each on a fresh observation."""
     ctx = start_skill(episode.world, text)
-    for k in range(ctx.step.length):
-        action = fine.action(episode, ctx, k, obs)
-        if action is None:
-            break
-        result = episode.execute(action)
+
+    def after(p: ExecutedPrimitive) -> None:
+        nonlocal obs
         obs = episode.observe()
         if logger is not None:
-            logger.primitive(k, action, result, obs)
-        if result.broken:
-            break
+            logger.primitive(p.k, p.action, p.result, obs)
+
+    run_primitives(ctx, lambda k: fine.action(episode, ctx, k, obs), episode.execute, after)
     return obs
 
 

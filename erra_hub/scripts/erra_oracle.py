@@ -31,7 +31,7 @@ def _init_worker() -> None:
 
 
 def _run(item: tuple[str, int]) -> dict:
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
 
     task_id, seed = item
     try:

@@ -90,7 +90,7 @@ def log_dataset(args: argparse.Namespace) -> str:
 
 
 def log_live_episode(args: argparse.Namespace) -> str:
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.sim.world import World
     from erra_hub.tasks import TASK_IDS
     from erra_hub.viz.hooks import OracleViz

@@ -16,7 +16,8 @@ from erra_hub.core.language import DONE, Skill, parse_step, step
 from erra_hub.sim.objects import DRAWER_ITEM, KNIFE, ROUND, TRASH
 from erra_hub.sim.scenes import SceneSpec, build_scene
 from erra_hub.sim.world import World
-from erra_hub.tasks.skills import CLOSED_DRAWER_MAX_M, OPEN_DRAWER_MIN_M, run_skill, skill_succeeded
+from erra_hub.tasks.predicates import DRAWER, drawer_closed, drawer_open, inside, is_cut, placed_in
+from erra_hub.tasks.skills import run_skill, skill_succeeded
 
 MAX_PLAN_LEN = 24
 
@@ -134,12 +135,12 @@ class Task:
         cut_key = spec.cuttable
         return Symbolic(
             held_role=held_role,
-            drawer_open=world.drawer is not None and world.drawer_opening_m() >= OPEN_DRAWER_MIN_M,
-            drawer_closed=world.drawer is not None and world.drawer_opening_m() <= CLOSED_DRAWER_MAX_M,
-            item_in_drawer=item is not None and world.in_drawer(item) and held != item,
-            trash_left=sum(1 for k in trash if not world.in_fixture(k, "bin") and k != held),
-            round_left=sum(1 for k in rounds if not world.in_fixture(k, "box") and k != held),
-            cut=cut_key is not None and bool(world.halves_of(cut_key)),
+            drawer_open=drawer_open(world),
+            drawer_closed=drawer_closed(world),
+            item_in_drawer=placed_in(world, item, DRAWER),
+            trash_left=sum(1 for k in trash if not inside(world, k, "bin") and k != held),
+            round_left=sum(1 for k in rounds if not inside(world, k, "box") and k != held),
+            cut=is_cut(world, cut_key),
         )
 
     def next_step(self, s: Symbolic, obj: str | None) -> str:

@@ -6,9 +6,17 @@ import numpy as np
 
 from erra_hub.core.language import DONE, Skill, step
 from erra_hub.sim.objects import DRAWER_ITEM, KNIFE, ROUND, TRASH
-from erra_hub.sim.world import World
 from erra_hub.tasks.base import Symbolic, Task
-from erra_hub.tasks.skills import CLOSED_DRAWER_MAX_M, OPEN_DRAWER_MIN_M
+from erra_hub.tasks.predicates import (
+    DRAWER,
+    all_placed_in,
+    drawer_closed,
+    drawer_open,
+    held_and_lifted,
+    inside,
+    is_cut,
+    placed_in,
+)
 
 GRASP_KNIFE = "Grasp the knife"
 
@@ -53,22 +61,6 @@ def part_cut(s: Symbolic, obj: str) -> str | None:
     return step(Skill.CUT, obj) if s.held_role == KNIFE else GRASP_KNIFE
 
 
-def _held_lifted(world: World, role: str, key: str | None = None) -> bool:
-    held = world.held_key()
-    if held is None or world.objects[held].role != role or (key is not None and held != key):
-        return False
-    return world.is_lifted(held)
-
-
-def _all_in(world: World, keys: list[str], fixture: str) -> bool:
-    held = world.held_key()
-    return all(k in world.objects and world.in_fixture(k, fixture) and k != held for k in keys)
-
-
-def _opening(world: World) -> float:
-    return world.drawer_opening_m()
-
-
 # -- short-horizon ---------------------------------------------------------------------------------
 class OpenDrawer(Task):
     task_id, family, scene = "open_drawer", "short", "L3"
@@ -81,7 +73,7 @@ class OpenDrawer(Task):
         return DONE if s.drawer_open else step(Skill.OPEN_DRAWER)
 
     def success(self, world):
-        return _opening(world) >= OPEN_DRAWER_MIN_M
+        return drawer_open(world)
 
 
 class GraspNearDrawer(Task):
@@ -92,7 +84,7 @@ class GraspNearDrawer(Task):
         return DONE if s.held_role == DRAWER_ITEM else step(Skill.GRASP_NAMED, obj)
 
     def success(self, world):
-        return _held_lifted(world, DRAWER_ITEM, self.spec.drawer_item)
+        return held_and_lifted(world, DRAWER_ITEM, (self.spec.drawer_item,))
 
 
 class PlaceIntoDrawer(Task):
@@ -111,7 +103,7 @@ class PlaceIntoDrawer(Task):
         return step(Skill.PLACE_DRAWER, obj) if s.held_role == DRAWER_ITEM else step(Skill.GRASP_NAMED, obj)
 
     def success(self, world):
-        return world.in_drawer(self.spec.drawer_item) and world.held_key() != self.spec.drawer_item
+        return placed_in(world, self.spec.drawer_item, DRAWER)
 
 
 class CloseDrawer(Task):
@@ -125,7 +117,7 @@ class CloseDrawer(Task):
         return DONE if s.drawer_closed else step(Skill.CLOSE_DRAWER)
 
     def success(self, world):
-        return _opening(world) <= CLOSED_DRAWER_MAX_M
+        return drawer_closed(world)
 
 
 class GraspKnife(Task):
@@ -136,7 +128,7 @@ class GraspKnife(Task):
         return DONE if s.held_role == KNIFE else GRASP_KNIFE
 
     def success(self, world):
-        return _held_lifted(world, KNIFE)
+        return held_and_lifted(world, KNIFE)
 
 
 class CutWithKnife(Task):
@@ -150,7 +142,7 @@ class CutWithKnife(Task):
         return part_cut(s, obj) or DONE
 
     def success(self, world):
-        return bool(world.halves_of(self.spec.cuttable))
+        return is_cut(world, self.spec.cuttable)
 
 
 class GraspOnTable(Task):
@@ -161,7 +153,7 @@ class GraspOnTable(Task):
         return DONE if s.held_role == TRASH else step(Skill.GRASP_OBJECT)
 
     def success(self, world):
-        return _held_lifted(world, TRASH)
+        return held_and_lifted(world, TRASH)
 
 
 class PlaceIntoBin(Task):
@@ -178,7 +170,7 @@ class PlaceIntoBin(Task):
         return part_clean(s) or DONE
 
     def success(self, world):
-        return _all_in(world, self.spec.trash, "bin")
+        return all_placed_in(world, self.spec.trash, "bin")
 
 
 class GraspRound(Task):
@@ -189,7 +181,7 @@ class GraspRound(Task):
         return DONE if s.held_role == ROUND else step(Skill.GRASP_ROUND)
 
     def success(self, world):
-        return _held_lifted(world, ROUND)
+        return held_and_lifted(world, ROUND)
 
 
 class PlaceRound(Task):
@@ -206,7 +198,7 @@ class PlaceRound(Task):
         return part_round(s) or DONE
 
     def success(self, world):
-        return _all_in(world, self.spec.rounds, "box")
+        return all_placed_in(world, self.spec.rounds, "box")
 
 
 # -- long-horizon ----------------------------------------------------------------------------------
@@ -218,7 +210,7 @@ class PutIntoDrawer(Task):
         return part_drawer_put(s, obj) or DONE
 
     def success(self, world):
-        return world.in_drawer(self.spec.drawer_item) and _opening(world) <= CLOSED_DRAWER_MAX_M
+        return inside(world, self.spec.drawer_item, DRAWER) and drawer_closed(world)
 
 
 class CutObject(Task):
@@ -233,7 +225,7 @@ class CutObject(Task):
         return part_cut(s, obj) or DONE
 
     def success(self, world):
-        return bool(world.halves_of(self.spec.cuttable))
+        return is_cut(world, self.spec.cuttable)
 
 
 class CleanTable(Task):
@@ -244,7 +236,7 @@ class CleanTable(Task):
         return part_clean(s) or DONE
 
     def success(self, world):
-        return _all_in(world, self.spec.trash, "bin")
+        return all_placed_in(world, self.spec.trash, "bin")
 
 
 class PickAllRound(Task):
@@ -255,7 +247,7 @@ class PickAllRound(Task):
         return part_round(s) or DONE
 
     def success(self, world):
-        return _all_in(world, self.spec.rounds, "box")
+        return all_placed_in(world, self.spec.rounds, "box")
 
 
 # -- hybrid ----------------------------------------------------------------------------------------
@@ -272,7 +264,7 @@ class CloseDrawerGraspKnife(Task):
         return DONE if s.held_role == KNIFE else GRASP_KNIFE
 
     def success(self, world):
-        return _opening(world) <= CLOSED_DRAWER_MAX_M and _held_lifted(world, KNIFE)
+        return drawer_closed(world) and held_and_lifted(world, KNIFE)
 
 
 class PutIntoDrawerCleanTable(Task):
@@ -285,9 +277,9 @@ class PutIntoDrawerCleanTable(Task):
     def success(self, world):
         item = self.spec.drawer_item
         return (
-            world.in_drawer(item)
-            and _opening(world) <= CLOSED_DRAWER_MAX_M
-            and _all_in(world, self.spec.trash, "bin")
+            inside(world, item, DRAWER)
+            and drawer_closed(world)
+            and all_placed_in(world, self.spec.trash, "bin")
         )
 
 
@@ -299,7 +291,7 @@ class CleanTableCutObject(Task):
         return part_clean(s) or part_cut(s, obj) or DONE
 
     def success(self, world):
-        return _all_in(world, self.spec.trash, "bin") and bool(world.halves_of(self.spec.cuttable))
+        return all_placed_in(world, self.spec.trash, "bin") and is_cut(world, self.spec.cuttable)
 
 
 ALL_TASKS: tuple[type[Task], ...] = (

@@ -7,18 +7,18 @@ bins. Targets are read from the simulator state (privileged information a learne
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from erra_hub.core.actions import TRAVEL_Z_INDEX, YAW_STEP_RAD, Z_LEVELS, pose_to_action
+from erra_hub.core.language import CUTTABLES, ROUND_CLASSES, Skill, Step, parse_step
 from erra_hub.core.language import KNIFE as KNIFE_NAME
-from erra_hub.core.language import Skill, Step, parse_step
 from erra_hub.sim.objects import CUTTABLE, HALF, HANDLE, KNIFE, KNIFE_BLADE_LINK, ROUND, TRASH
-from erra_hub.sim.world import World
+from erra_hub.sim.world import PrimitiveResult, World
+from erra_hub.tasks.predicates import DRAWER, drawer_closed, drawer_open, held_and_lifted, is_cut, placed_in
 
-OPEN_DRAWER_MIN_M = 0.10  # "open": the tray is pulled out at least this far
-CLOSED_DRAWER_MAX_M = 0.012  # "closed"
 HANDLE_Z_M = 0.06
 PUSH_STANDOFF_M = 0.045
 
@@ -85,25 +85,24 @@ def start_skill(world: World, text: str) -> SkillContext:
 # ------------------------------------------------------------------------------------------------
 # Success predicate of each skill (one definition, used by ErraSkill-v0 rewards and the oracle)
 # ------------------------------------------------------------------------------------------------
+# Where each place skill puts the held object.
+_CONTAINER = {Skill.PLACE_BIN: "bin", Skill.PLACE_BOX: "box", Skill.PLACE_DRAWER: DRAWER}
+
+
 def skill_succeeded(world: World, ctx: SkillContext) -> bool:
     s, t = ctx.step.skill, ctx.target
     if s == Skill.DONE:
         return True
     if s in (Skill.GRASP_OBJECT, Skill.GRASP_ROUND, Skill.GRASP_NAMED):
-        held = world.held_key()
-        return t is not None and (held == t or held in ctx.alternatives) and world.is_lifted(held)
-    if s == Skill.PLACE_BIN:
-        return t is not None and world.in_fixture(t, "bin") and world.held_key() != t
-    if s == Skill.PLACE_BOX:
-        return t is not None and world.in_fixture(t, "box") and world.held_key() != t
-    if s == Skill.PLACE_DRAWER:
-        return t is not None and world.in_drawer(t) and world.held_key() != t
+        return t is not None and held_and_lifted(world, keys=(t, *ctx.alternatives))
+    if s in _CONTAINER:
+        return placed_in(world, t, _CONTAINER[s])
     if s == Skill.OPEN_DRAWER:
-        return world.drawer is not None and world.drawer_opening_m() >= OPEN_DRAWER_MIN_M
+        return drawer_open(world)
     if s == Skill.CLOSE_DRAWER:
-        return world.drawer is not None and world.drawer_opening_m() <= CLOSED_DRAWER_MAX_M
+        return drawer_closed(world)
     if s == Skill.CUT:
-        return t is not None and bool(world.halves_of(t))
+        return is_cut(world, t)
     raise AssertionError(s)
 
 
@@ -150,7 +149,7 @@ def _grasp_yaw(world: World, key: str) -> float:
     obj = world.objects[key]
     orn = world.pose(key)[1]
     up = np.array(p.rotateVector(orn, [0.0, 0.0, 1.0]))
-    if obj.name in ("ball", "orange", "apple") or (obj.name in SYMMETRIC and up[2] > 0.8):
+    if obj.name in ROUND_CLASSES or (obj.name in SYMMETRIC and up[2] > 0.8):
         xy = world.position(key)[:2]
         along_y, along_x = _hand_clearance(world, xy, 0.0), _hand_clearance(world, xy, np.pi / 2)
         return 0.0 if along_y >= min(along_x, 0.06) else np.pi / 2
@@ -175,71 +174,107 @@ def _hang_m(world: World, key: str) -> float:
     return float(world.robot.tcp_position()[2] - lo[2])
 
 
-def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
-    """The k-th primitive of the scripted skill, from the current state (None: nothing to do)."""
-    s = ctx.step.skill
+def _retreat(world: World, close: bool, yaw_rad: float | None = None) -> np.ndarray:
+    """Rise straight up to the travel height where the hand is (the last primitive of every skill, and
+    what a skill does when there is nothing to act on), gripper closed or open, yaw kept unless given."""
     tcp = world.robot.tcp_position()
+    yaw = world.robot.tcp_pose().yaw_rad if yaw_rad is None else yaw_rad
+    return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw, close)
+
+
+def _grasp_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
+    """Descend on the target and close (k = 0), lift (k = 1)."""
+    if ctx.target is None:
+        return _retreat(world, False)
+    if k > 0:
+        return _retreat(world, True)
+    pos = world.position(ctx.target)
+    yaw = world.yaw(ctx.target) if world.objects[ctx.target].role == KNIFE else _grasp_yaw(world, ctx.target)
+    return _with_z(pose_to_action(pos[0], pos[1], 0.0, yaw, True), _grasp_level(world, ctx.target))
+
+
+def _place_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
+    """Move above the container's freest spot, low enough to drop the object, and open (k = 0); lift."""
+    if k > 0:
+        return _retreat(world, False)
+    if ctx.step.skill == Skill.PLACE_DRAWER:
+        if world.drawer is None:
+            return _retreat(world, False)
+        lo, hi = world.drawer.tray_inner_bounds(world.client)
+        center = (lo + hi) / 2
+        rim = lo[2] + 0.06
+    else:
+        fx = world.fixtures.get(_CONTAINER[ctx.step.skill])
+        if fx is None:
+            return _retreat(world, False)
+        center = _free_spot(world, fx)
+        rim = fx.center_m[2] + 2 * fx.inner_half_m[2]
+    hang = _hang_m(world, ctx.target) if ctx.target is not None else 0.05
+    z = _level_at_least(rim + 0.012 + hang)
     yaw_now = world.robot.tcp_pose().yaw_rad
-    if s == Skill.DONE:
+    return _with_z(pose_to_action(center[0], center[1], 0.0, yaw_now, False), z)
+
+
+def _closed_handle_x(world: World) -> float:
+    """Where the handle is when the drawer is shut (x, metres)."""
+    return world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2
+
+
+def _open_drawer_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
+    """Grip the handle (k = 0), slide it back 14.5 cm and release (k = 1), lift (k = 2)."""
+    if world.drawer is None:
+        return _retreat(world, False)
+    hx, hy = world.drawer.handle_xy(world.client)
+    z = _level_at_most(HANDLE_Z_M)
+    if k == 0:
+        return _with_z(pose_to_action(hx, hy, 0.0, 0.0, True), z)
+    if k == 1:
+        return _with_z(pose_to_action(_closed_handle_x(world) - 0.145, hy, 0.0, 0.0, False), z)
+    return _retreat(world, False, yaw_rad=0.0)
+
+
+def _close_drawer_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
+    """Descend in front of the handle (k = 0), push the drawer shut (k = 1), lift (k = 2)."""
+    if world.drawer is None:
+        return _retreat(world, False)
+    hx, hy = world.drawer.handle_xy(world.client)
+    z = _level_at_most(HANDLE_Z_M)
+    if k == 0:
+        return _with_z(pose_to_action(hx - PUSH_STANDOFF_M, hy, 0.0, 0.0, True), z)
+    if k == 1:
+        return _with_z(
+            pose_to_action(_closed_handle_x(world) - PUSH_STANDOFF_M + 0.02, hy, 0.0, 0.0, True), z
+        )
+    return _retreat(world, True, yaw_rad=0.0)
+
+
+def _cut_step_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
+    """Bring the held knife's blade down through the target (k = 0), lift (k = 1)."""
+    held = world.held_key()
+    if k == 0 and ctx.target is not None and held is not None and world.objects[held].role == KNIFE:
+        return _cut_action(world, held, ctx.target)
+    return _retreat(world, True)
+
+
+# The scripted skill of each action-language template: (world, context, primitive index) -> action.
+SKILL_ACTIONS: dict[Skill, Callable[[World, SkillContext, int], np.ndarray]] = {
+    Skill.GRASP_OBJECT: _grasp_action,
+    Skill.GRASP_ROUND: _grasp_action,
+    Skill.GRASP_NAMED: _grasp_action,
+    Skill.PLACE_BIN: _place_action,
+    Skill.PLACE_BOX: _place_action,
+    Skill.PLACE_DRAWER: _place_action,
+    Skill.OPEN_DRAWER: _open_drawer_action,
+    Skill.CLOSE_DRAWER: _close_drawer_action,
+    Skill.CUT: _cut_step_action,
+}
+
+
+def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
+    """The k-th primitive of the scripted skill, from the current state (None: nothing to do, "Done")."""
+    if ctx.step.skill == Skill.DONE:
         return None
-    if s in (Skill.GRASP_OBJECT, Skill.GRASP_ROUND, Skill.GRASP_NAMED):
-        if ctx.target is None:
-            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
-        pos = world.position(ctx.target)
-        if world.objects[ctx.target].role == KNIFE:
-            yaw = world.yaw(ctx.target)
-        else:
-            yaw = _grasp_yaw(world, ctx.target)
-        if k == 0:
-            z = _grasp_level(world, ctx.target)
-            return _with_z(pose_to_action(pos[0], pos[1], 0.0, yaw, True), z)
-        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
-    if s in (Skill.PLACE_BIN, Skill.PLACE_BOX, Skill.PLACE_DRAWER):
-        if k == 0:
-            if s == Skill.PLACE_DRAWER:
-                if world.drawer is None:
-                    return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
-                lo, hi = world.drawer.tray_inner_bounds(world.client)
-                center = (lo + hi) / 2
-                rim = lo[2] + 0.06
-            else:
-                fx = world.fixtures.get("bin" if s == Skill.PLACE_BIN else "box")
-                if fx is None:
-                    return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
-                center = _free_spot(world, fx)
-                rim = fx.center_m[2] + 2 * fx.inner_half_m[2]
-            hang = _hang_m(world, ctx.target) if ctx.target is not None else 0.05
-            z = _level_at_least(rim + 0.012 + hang)
-            return _with_z(pose_to_action(center[0], center[1], 0.0, yaw_now, False), z)
-        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
-    if s == Skill.OPEN_DRAWER:
-        if world.drawer is None:
-            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
-        hx, hy = world.drawer.handle_xy(world.client)
-        z = _level_at_most(HANDLE_Z_M)
-        if k == 0:
-            return _with_z(pose_to_action(hx, hy, 0.0, 0.0, True), z)
-        if k == 1:
-            closed_x = world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2
-            return _with_z(pose_to_action(closed_x - 0.145, hy, 0.0, 0.0, False), z)
-        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], 0.0, False)
-    if s == Skill.CLOSE_DRAWER:
-        if world.drawer is None:
-            return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, False)
-        hx, hy = world.drawer.handle_xy(world.client)
-        z = _level_at_most(HANDLE_Z_M)
-        if k == 0:
-            return _with_z(pose_to_action(hx - PUSH_STANDOFF_M, hy, 0.0, 0.0, True), z)
-        if k == 1:
-            closed_x = world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2
-            return _with_z(pose_to_action(closed_x - PUSH_STANDOFF_M + 0.02, hy, 0.0, 0.0, True), z)
-        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], 0.0, True)
-    if s == Skill.CUT:
-        held = world.held_key()
-        if k == 0 and ctx.target is not None and held is not None and world.objects[held].role == KNIFE:
-            return _cut_action(world, held, ctx.target)
-        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
-    raise AssertionError(s)
+    return SKILL_ACTIONS[ctx.step.skill](world, ctx, k)
 
 
 def _free_spot(world: World, fx) -> np.ndarray:
@@ -276,10 +311,10 @@ def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
     knife_dir = world.yaw(knife)
     obj = world.objects[target]
     if obj.role == HALF:
-        return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw_now, True)
+        return _retreat(world, True)
     # Blade plane across the object's long axis: knife direction = object yaw + 90 deg (mod 180);
     # a round object can be cut in any direction: take the one that keeps the hand clearest of fixtures.
-    if obj.name in ("banana", "eggplant"):
+    if obj.name in CUTTABLES and obj.name not in ROUND_CLASSES:  # banana, eggplant: elongated
         turns = [float(np.angle(np.exp(1j * (world.yaw(target) + np.pi / 2 - knife_dir) * 2)) / 2)]
     else:
         turns = [0.0] + [float(t) for t in np.arange(1, 8) * YAW_STEP_RAD - yaw_now]
@@ -302,16 +337,55 @@ def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
     return action
 
 
-def run_skill(world: World, text: str, max_primitives: int | None = None) -> tuple[SkillContext, list]:
-    """Executes a whole step with the scripted skill; returns the context and the primitive results."""
-    ctx = start_skill(world, text)
-    results = []
-    n = ctx.step.length if max_primitives is None else max_primitives
+@dataclass(frozen=True)
+class ExecutedPrimitive:
+    """One primitive of a step: its index ``k``, the action bins, what happened, and whether it ended the
+    step (``last``: the step's last primitive, or physics broke)."""
+
+    k: int
+    action: np.ndarray
+    result: PrimitiveResult
+    last: bool
+
+
+def run_primitives(
+    ctx: SkillContext,
+    choose: Callable[[int], np.ndarray | None],
+    execute: Callable[[np.ndarray], PrimitiveResult],
+    after: Callable[[ExecutedPrimitive], None] | None = None,
+    length: int | None = None,
+) -> list[ExecutedPrimitive]:
+    """The one loop that executes a step's primitives (scripted or learned skills alike).
+
+    Args:
+        ctx: the step, from :func:`start_skill`.
+        choose: primitive index -> action bins (None stops the step early).
+        execute: runs one action (``World.execute`` or ``Episode.execute``).
+        after: called after each executed primitive (observe, record, log).
+        length: number of primitives; the step's fixed ``SKILL_LENGTH`` by default.
+
+    Returns:
+        The executed primitives; the loop stops after one that broke physics.
+    """
+    n = ctx.step.length if length is None else length
+    done: list[ExecutedPrimitive] = []
     for k in range(n):
-        a = oracle_action(world, ctx, k)
-        if a is None:
+        action = choose(k)
+        if action is None:
             break
-        results.append((a, world.execute(a)))
-        if results[-1][1].broken:
+        result = execute(action)
+        done.append(ExecutedPrimitive(k, action, result, last=k == n - 1 or result.broken is not None))
+        if after is not None:
+            after(done[-1])
+        if result.broken:
             break
-    return ctx, results
+    return done
+
+
+def run_skill(
+    world: World, text: str, max_primitives: int | None = None
+) -> tuple[SkillContext, list[ExecutedPrimitive]]:
+    """Executes a whole step with the scripted skill; returns the context and the executed primitives."""
+    ctx = start_skill(world, text)
+    done = run_primitives(ctx, lambda k: oracle_action(world, ctx, k), world.execute, length=max_primitives)
+    return ctx, done

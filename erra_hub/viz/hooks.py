@@ -1,6 +1,6 @@
 """Adapters from the project's agent loops to an ``EpisodeLogger``.
 
-The oracle loop (``erra_hub.eval.oracle.run_oracle_episode``) with its hooks::
+The oracle loop (``erra_hub.envs.oracle.run_oracle_episode``) with its hooks::
 
     viz = OracleViz(logger)
     result = run_oracle_episode(world, task_id, seed, on_decision=viz.on_decision, on_primitive=viz.on_primitive)

@@ -92,7 +92,7 @@ class _Omitting:
 
 def record_episode(path: Path, omit: str | None = None, task: str = TASK, seed: int = SEED) -> Path:
     """Records one oracle episode to ``path`` with the project's logger (``erra-viz episode``)."""
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.sim.world import World
     from erra_hub.viz.hooks import OracleViz
     from erra_hub.viz.logger import EpisodeLogger, VizSink

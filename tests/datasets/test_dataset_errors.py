@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from dataset_helpers import run_cli
 
@@ -91,3 +93,53 @@ def test_argv_normalisation():
     assert normalize_argv(["--keep-failures", "false", "--tasks", "open_drawer"]) == [
         "--keep_failures", "false", "--tasks", "open_drawer",
     ]  # fmt: skip
+
+
+def _one_part(tmp_path):
+    from erra_hub.datasets.spec import GenerationSpec, Layout, make_parts
+
+    spec = GenerationSpec(
+        kinds=("coarse",), repo_ids=("lab/erra-coarse-pairs",), task_ids=("open_drawer",),
+        episodes_per_task=1, split="train", seed_start=0, keep_failures=False, episodes_per_part=1,
+    )  # fmt: skip
+    return spec, Layout(tmp_path / "root", spec), make_parts(spec)[0]
+
+
+def _no_frames(world, task_id, seed):
+    from erra_hub.datasets.recorder import RecordedEpisode
+
+    return RecordedEpisode(task_id, seed, "train", failure="not recorded")
+
+
+def test_a_failing_finalize_does_not_hide_the_original_error(tmp_path, monkeypatch):
+    """write_part's clean-up raises nothing over the error that stopped it: that one surfaces, with a note."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from erra_hub.datasets.parts import write_part
+
+    def disk_full(self):
+        raise OSError("disk full")
+
+    def boom(done):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(LeRobotDataset, "finalize", disk_full)
+    spec, layout, part = _one_part(tmp_path)
+    with pytest.raises(RuntimeError, match="boom") as info:
+        write_part(None, spec, layout, part, on_episode=boom, record=_no_frames)
+    assert any("finalize() also failed: OSError: disk full" in n for n in info.value.__notes__)
+    assert not layout.is_committed(part)
+    # Alone, the finalize error is the error, and nothing is committed either.
+    with pytest.raises(OSError, match="disk full"):
+        write_part(None, spec, layout, part, record=_no_frames)
+    assert not layout.is_committed(part)
+
+
+def test_write_part_commits_its_ledger(tmp_path):
+    from erra_hub.datasets.parts import write_part
+
+    spec, layout, part = _one_part(tmp_path)
+    ledger = write_part(None, spec, layout, part, record=_no_frames)
+    assert layout.is_committed(part) and layout.read_part(part) == json.loads(json.dumps(ledger))
+    assert ledger["counts"] == {"coarse": {"episodes": 0, "frames": 0}}
+    assert [e["failure"] for e in ledger["episodes"]] == ["not recorded"]

@@ -108,7 +108,7 @@ def test_torch_dataloader_batches(both_root, kind):
 
 def test_pair_labels_equal_the_oracle(both_root):
     """Per episode, the labels are the oracle's next steps, and re-running the seed reproduces them."""
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.sim.world import World
 
     ds = load(both_root, "coarse")

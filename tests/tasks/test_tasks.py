@@ -3,7 +3,7 @@ import pytest
 
 from erra_hub.core.language import DONE, is_step, parse_step
 from erra_hub.envs.episode import Episode
-from erra_hub.eval.oracle import run_oracle_episode
+from erra_hub.envs.oracle import run_oracle_episode
 from erra_hub.sim.world import World
 from erra_hub.tasks import FAMILIES, TASK_IDS, TASKS, make_task, resolve_task_ids
 from erra_hub.tasks.skills import run_skill

@@ -1,7 +1,8 @@
 """The oracle loop: the oracle planner with the scripted skills on one continuous task episode.
 
 This is the reference closed loop (planner -> skill -> observe -> planner ...) with both sides
-scripted. The data generator records it; ``erra-oracle`` measures it.
+scripted. The data generator (``datasets``) records it, ``erra-oracle`` and the evaluation (``eval``)
+measure it, the Rerun views show it: it lives here, under all of them, so none depends on another.
 """
 
 from __future__ import annotations
@@ -15,7 +16,14 @@ import numpy as np
 from erra_hub.core.language import DONE
 from erra_hub.envs.episode import Episode, Observation
 from erra_hub.sim.world import PrimitiveResult, World
-from erra_hub.tasks.skills import SkillContext, oracle_action, skill_succeeded, start_skill
+from erra_hub.tasks.skills import (
+    ExecutedPrimitive,
+    SkillContext,
+    oracle_action,
+    run_primitives,
+    skill_succeeded,
+    start_skill,
+)
 
 
 @dataclass
@@ -55,6 +63,7 @@ def run_oracle_episode(
     on_decision: DecisionHook | None = None,
     on_primitive: PrimitiveHook | None = None,
 ) -> OracleEpisode:
+    """Runs the oracle on a fresh seeded episode until it says "Done", physics breaks or the budget ends."""
     t0 = time.perf_counter()
     ep = Episode(world, task_id, seed)
     budget = decision_budget(len(ep.oracle_plan()))
@@ -68,16 +77,15 @@ def run_oracle_episode(
         if nxt == DONE:
             break
         ctx = start_skill(world, nxt)
-        for k in range(ctx.step.length):
-            action = oracle_action(world, ctx, k)
-            result = ep.execute(action)
-            last = k == ctx.step.length - 1 or result.broken is not None
-            ok = last and result.broken is None and skill_succeeded(world, ctx)
+
+        def after(p: ExecutedPrimitive, ctx: SkillContext = ctx) -> None:
+            nonlocal obs
             if on_primitive is not None:
-                on_primitive(ep, obs, ctx, k, action, result, last, ok)
-            obs = ep.observe()
-            if result.broken:
-                break
+                ok = p.last and p.result.broken is None and skill_succeeded(world, ctx)
+                on_primitive(ep, obs, ctx, p.k, p.action, p.result, p.last, ok)
+            obs = ep.observe()  # before the next primitive, or the next decision
+
+        run_primitives(ctx, lambda k, ctx=ctx: oracle_action(world, ctx, k), ep.execute, after)
         if ep.failure:
             break
     out.primitives = ep.primitives
