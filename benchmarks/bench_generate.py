@@ -30,7 +30,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 def bench_sim(task_ids: list[str], episodes: int, split: str) -> dict:
     from erra_hub.core.seeds import episode_seed
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.sim.world import World
 
     world = World()

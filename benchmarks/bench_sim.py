@@ -23,7 +23,7 @@ TASKS = ("clean_table", "put_into_drawer", "cut_object", "pick_all_round")
 
 def _episodes(n: int, offset: int) -> int:
     from erra_hub.core.seeds import episode_seed
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.sim.world import World
 
     world = World()
@@ -79,7 +79,7 @@ def bench_primitive(n: int) -> dict:
 
 
 def _warm(_: int) -> int:
-    import erra_hub.eval.oracle  # noqa: F401  (imports and PyBullet load happen before the clock starts)
+    import erra_hub.envs.oracle  # noqa: F401  (imports and PyBullet load happen before the clock starts)
     from erra_hub.sim.world import World
 
     World().close()

@@ -25,7 +25,7 @@ from erra_hub.viz.inspect import entity_tree, format_tree
 
 
 def run_once(world, task_id: str, seed: int, depth_format: str | None, out: Path, point_stride: int):
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.viz.hooks import OracleViz
     from erra_hub.viz.logger import EpisodeLogger, VizSink
 

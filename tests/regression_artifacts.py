@@ -56,7 +56,7 @@ def digest(array: np.ndarray) -> str:
 # ------------------------------------------------------------------------------------------ oracle
 def oracle_trace(world, task_id: str, seed: int = TRACE_SEED) -> dict:
     """The oracle episode of ``task_id`` at ``seed`` as plain JSON data."""
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
 
     decisions: list[dict] = []
 

@@ -45,7 +45,7 @@ def world():
 def logged_episode(world, tmp_path_factory) -> LoggedEpisode:
     """A live oracle episode (cut_object, seed 1: 3 decisions, 4 primitives) logged to an .rrd, with
     every observation the hooks saw, recorded independently of the logger."""
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.viz.hooks import OracleViz
     from erra_hub.viz.logger import EpisodeLogger, VizSink
 
