@@ -1,8 +1,10 @@
-"""The ``erra`` env type for ``lerobot-eval`` (``--env.discover_packages_path=erra_hub.envs``).
+"""The ``erra`` env type for ``lerobot-eval``.
 
     lerobot-eval --policy.path=BUNDLE --env.type=erra --env.task=put_into_drawer \\
-        --env.discover_packages_path=erra_hub.envs --policy.discover_packages_path=erra_hub.policies \\
-        --eval.n_episodes=10 --eval.batch_size=2
+        --env.discover_packages_path=erra_hub.lerobot_plugins --eval.n_episodes=10 --eval.batch_size=2
+
+``erra_hub.lerobot_plugins`` registers this env type and the policy types: the env does not import the
+policies (``envs`` sits below ``rl`` and ``eval``, where policies meet environments; ``tests/test_layers.py``).
 
 Observations reach the policy as ``observation.depth`` (B, 240, 320) metres and
 ``observation.tactile`` (B, 1), the instruction as ``task``; the ``erra`` bundle policy reads both.
@@ -21,7 +23,6 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION
 
-import erra_hub.policies  # noqa: F401  (registers the erra, erra_coarse and erra_fine policy types)
 from erra_hub.core.constants import DEPTH_HEIGHT, DEPTH_WIDTH
 from erra_hub.envs import env_fn
 from erra_hub.tasks import TASK_IDS

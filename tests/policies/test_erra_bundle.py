@@ -105,7 +105,7 @@ def test_lerobot_eval_cli_runs_the_bundle_and_writes_its_report(bundle_dir):
         "lerobot.scripts.lerobot_eval",
         f"--policy.path={bundle_dir / 'bundle'}",
         "--env.type=erra",
-        "--env.discover_packages_path=erra_hub.envs",
+        "--env.discover_packages_path=erra_hub.lerobot_plugins",
         "--env.task=open_drawer",
         "--env.episode_length=2",
         "--eval.n_episodes=1",

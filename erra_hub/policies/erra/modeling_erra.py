@@ -104,7 +104,7 @@ class ErraPolicy(PreTrainedPolicy):
 def make_bundle(coarse: str, fine: str, out_dir) -> ErraPolicy:
     """Writes an ``erra`` bundle (config + processors) naming two checkpoints; returns the policy.
 
-    ``lerobot-eval --policy.path=OUT_DIR --env.type=erra --env.discover_packages_path=erra_hub.envs``
+    ``lerobot-eval --policy.path=OUT_DIR --env.type=erra --env.discover_packages_path=erra_hub.lerobot_plugins``
     then runs the closed loop.
     """
     from erra_hub.policies.erra.processor_erra import make_erra_pre_post_processors
