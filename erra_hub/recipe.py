@@ -421,7 +421,7 @@ class RecipeRunner:
                 f"--dataset.repo_id={self.r.generate.rollouts_repo_id}",
                 f"--dataset.root={self.rollouts_data()}",
                 f"--output_dir={out}",
-                *_flags({"dataset.depth_output_unit": "m", **t.bc_args}),  # erra_fine reads depth in metres
+                *_flags(t.bc_args),  # depth in mm, as stored: the policy's preprocessor converts it
             ]
             self._run(cmd, self.out / "logs" / "train_fine_bc.log")
             (out / "bc.done").write_text(bc_key)

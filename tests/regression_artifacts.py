@@ -128,6 +128,7 @@ def _coarse_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
     from erra_hub.core.constants import DEPTH_KEY, NEXT_STEP_KEY, STATE_KEY
     from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
     from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
+    from erra_hub.policies.processing import DepthToMetresProcessorStep
 
     inputs = {
         DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, 240, 320)),
@@ -150,6 +151,7 @@ def _coarse_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
             STATE_KEY: torch.tensor([[float(t)] for t in TACTILE]),
             NEXT_STEP_KEY: list(TARGETS),
         }
+        batch = DepthToMetresProcessorStep("mm").observation(batch)  # what the preprocessor hands the policy
         p = f"coarse_{depth_input}"
         with torch.no_grad():
             out[f"{p}_loss"] = policy.forward(batch, reduction="none")[0].numpy()

@@ -25,10 +25,10 @@ def tiny_config(**kwargs) -> ErraCoarseConfig:
 
 
 def batch_of(frames) -> dict:
-    """A LeRobot-style batch (depth in mm, as ``lerobot-train`` reads it by default)."""
+    """A batch as the policy receives it from its preprocessor (depth in metres, the policies' contract)."""
     return {
         "task": [f.instruction for f in frames],
-        DEPTH_KEY: torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None] * 1000.0,
+        DEPTH_KEY: torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None],
         STATE_KEY: torch.tensor([[float(f.tactile)] for f in frames]),
         NEXT_STEP_KEY: [f.next_step for f in frames],
         PLAN_KEY: [f.remaining_plan for f in frames],

@@ -592,12 +592,18 @@ def test_tactile_forms_accepted(policy):
     )
 
 
-def test_depth_unit_mismatch_in_batches_is_caught(policy):
+def test_depth_units_are_converted_by_the_preprocessor_and_mismatches_caught(policy):
+    from erra_hub.policies.erra_coarse.processor_erra_coarse import make_erra_coarse_pre_post_processors
+
     frames = [f for ep in make_episodes(1) for f in ep]
     batch = batch_of(frames)
-    batch[DEPTH_KEY] = batch[DEPTH_KEY] / 1000.0  # metres while the config says mm
+    pre, _ = make_erra_coarse_pre_post_processors(policy.config)  # depth_unit="mm", lerobot-train's default
+    mm = batch | {DEPTH_KEY: batch[DEPTH_KEY] * 1000.0}
+    torch.testing.assert_close(pre(mm)[DEPTH_KEY], batch[DEPTH_KEY], rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match="depth_unit"):
-        policy.forward(batch)
+        pre(batch)  # metres while the config says mm
+    with pytest.raises(ValueError, match="looks like millimetres"):
+        policy.forward(mm)  # millimetres that skipped the preprocessor
     with pytest.raises(ValueError, match="tactile"):
         policy.forward(batch_of(frames) | {STATE_KEY: torch.full((len(frames), 1), 3.0)})
     no_state = {k: v for k, v in batch_of(frames).items() if k != STATE_KEY}

@@ -359,7 +359,8 @@ def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch):
         "--policy.device=cpu",
         "--dataset.repo_id=local/erra_rollouts_tiny",
         f"--dataset.root={root}",
-        "--dataset.depth_output_unit=m",
+        "--dataset.depth_output_unit=m",  # the toy dataset stores float metres; the preprocessor passes them
+        "--policy.depth_unit=m",
         "--dataset.use_imagenet_stats=false",
         "--batch_size=4",
         "--steps=3",

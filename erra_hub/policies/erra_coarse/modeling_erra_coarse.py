@@ -45,7 +45,7 @@ from lerobot.utils.constants import OBS_STATE
 from torch import Tensor, nn
 
 from erra_hub.core.language import all_steps, split_plan
-from erra_hub.policies.checks import all_finite
+from erra_hub.policies.checks import check_depth_m, check_tactile
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import MINILM, TINY, ErraCoarseConfig
 from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     GrammarConstraint,
@@ -69,7 +69,6 @@ CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 _STEP_INDEX = {s: i for i, s in enumerate(all_steps())}
 # Sanity bounds to catch a depth unit mismatch: no tabletop scene is all nearer than 2 cm, or farther
 # than 50 m.
-_MM_LOOKS_LIKE_M, _M_LOOKS_LIKE_MM = 20.0, 50.0
 
 
 def _hub_error(kind: str, name: str, err: Exception) -> OSError:
@@ -213,8 +212,8 @@ class ErraCoarse(nn.Module):
 
     Submodules: ``t5`` (peft prefix-tuned T5), ``language_model`` + ``language_projection``
     (``backbone=minilm``), ``image_encoder`` + ``image_projection`` (CLIP vision tower -> I_e),
-    ``tactile_embedding`` (T_e). Inputs here are already checked: depth in metres (B, 1, H, W), tactile
-    (B,) long.
+    ``tactile_embedding`` (T_e). Inputs here are already checked (``erra_hub.policies.checks``, the contract
+    both policies share): depth float32 metres (B, 1, H, W), tactile float32 (B, 1) in {0, 1}.
     """
 
     def __init__(self, config: ErraCoarseConfig, assets: Path | None = None, instructions: list[str] = ()):
@@ -330,7 +329,7 @@ class ErraCoarse(nn.Module):
         image = self._image_tokens(depth_m.to(device))  # (B, n_image, d)
         extra = [*image.unbind(1), embed(torch.full_like(lengths, self.tokenizer.eos_token_id))]
         if self.tactile_embedding is not None:
-            extra.insert(0, self.tactile_embedding(tactile.to(device).long()))
+            extra.insert(0, self.tactile_embedding(tactile.to(device).view(-1).long()))  # (B, 1) bits
         # Scatter the per-sample tokens right after each instruction: position length + k holds extra[k].
         b, d = words.shape[0], words.shape[-1]
         total = width + len(extra)
@@ -601,8 +600,9 @@ class ErraCoarsePolicy(PreTrainedPolicy):
         """Token cross-entropy of the label given (instruction, depth, tactile).
 
         Args:
-            batch: ``task`` (list[str]), the depth image (B, 1, H, W) in ``config.depth_unit``,
-                ``observation.state`` (B, 1) tactile, and the label ``config.label_key`` (list[str]).
+            batch: ``task`` (list[str]), the depth image (B, 1, H, W) in metres (the preprocessor converts
+                ``config.depth_unit``), ``observation.state`` (B, 1) tactile, and the label
+                ``config.label_key`` (list[str]).
             reduction: ``mean`` (a scalar) or ``none`` (per-sample loss, for LeRobot's sample weighting).
 
         Returns:
@@ -672,7 +672,7 @@ class ErraCoarsePolicy(PreTrainedPolicy):
         Args:
             instructions: B instructions.
             depth: (B, H, W) or (B, 1, H, W) depth in metres, float (numpy or torch).
-            tactile: (B,) or (B, 1) of 0/1. Ignored (may be None) when ``use_tactile`` is False.
+            tactile: (B, 1) or (B,) of 0/1. Ignored (may be None) when ``use_tactile`` is False.
             constrained: override ``config.constrained_decoding``.
 
         Returns:
@@ -709,12 +709,12 @@ class ErraCoarsePolicy(PreTrainedPolicy):
         """The decoded text (a step, or a "; "-joined plan in ``infer_all`` mode). Arguments as
         :meth:`predict_next_step`."""
         instructions = _as_text_list(instructions, "instructions", None)
-        depth_m = _check_depth_m(depth, len(instructions))
+        depth_m = check_depth_m(depth, len(instructions))
         tac = None
         if self.config.use_tactile:
             if tactile is None:
                 raise ValueError("tactile is required (shape (B,) of 0/1) when use_tactile=True")
-            tac = _check_tactile(tactile, len(instructions))
+            tac = check_tactile(tactile, len(instructions))
         return self.model.generate(instructions, depth_m, tac, constrained)
 
     # ----------------------------------------------------------------------------- internals
@@ -730,16 +730,14 @@ class ErraCoarsePolicy(PreTrainedPolicy):
         if key not in batch:
             raise ValueError(f"batches need the depth image under {key!r} (B, 1, H, W)")
         instructions = _as_text_list(batch[TASK_KEY], TASK_KEY, None)
-        depth = batch[key]
-        depth = depth / 1000.0 if self.config.depth_unit == "mm" and torch.is_tensor(depth) else depth
-        depth_m = _check_depth_m(depth, len(instructions), unit=self.config.depth_unit)
+        depth_m = check_depth_m(batch[key], len(instructions))  # metres: the preprocessor converted it
         tactile = None
         if self.config.use_tactile:
             if OBS_STATE not in batch:
                 raise ValueError(
                     f"batches need the tactile bit under {OBS_STATE!r} (B, 1) when use_tactile=True"
                 )
-            tactile = _check_tactile(batch[OBS_STATE], len(instructions))
+            tactile = check_tactile(batch[OBS_STATE], len(instructions))
         return instructions, depth_m, tactile
 
 
@@ -766,58 +764,3 @@ def _as_text_list(texts: Any, name: str, batch: int | None) -> list[str]:
     if empty:
         raise ValueError(f"{name} has empty strings at positions {empty}; give an instruction per sample")
     return list(texts)
-
-
-def _check_depth_m(depth: Any, batch: int, unit: str = "m") -> Tensor:
-    """Validates a depth batch and returns it as a float32 (B, 1, H, W) tensor in metres."""
-    expected = "a float array/tensor of shape (B, H, W) or (B, 1, H, W) in metres"
-    if isinstance(depth, np.ndarray):
-        if not np.issubdtype(depth.dtype, np.floating):
-            raise ValueError(
-                f"depth must be {expected}; got dtype {depth.dtype} (integer depth is usually millimetres: "
-                "pass depth_mm / 1000)"
-            )
-        depth = torch.from_numpy(np.ascontiguousarray(depth))
-    if not torch.is_tensor(depth):
-        raise ValueError(f"depth must be {expected}; got {type(depth).__name__}")
-    if not depth.is_floating_point():
-        raise ValueError(
-            f"depth must be {expected}; got dtype {depth.dtype} (millimetres? pass depth_mm / 1000)"
-        )
-    if depth.ndim == 3:
-        depth = depth.unsqueeze(1)
-    if depth.ndim != 4 or depth.shape[1] != 1 or depth.shape[0] != batch or min(depth.shape[2:]) < 1:
-        raise ValueError(f"depth must be {expected} with B={batch}; got shape {tuple(depth.shape)}")
-    if not all_finite(depth):
-        raise ValueError("depth has NaN or infinite values; replace invalid pixels (e.g. with the far plane)")
-    top = float(depth.max())
-    if unit == "mm" and 0 < top < _MM_LOOKS_LIKE_M / 1000.0:
-        raise ValueError(
-            f"depth_unit='mm' but the batch depth is at most {top * 1000:.3g} (looks like metres): "
-            "set --policy.depth_unit=m or read the dataset with --dataset.depth_output_unit=mm"
-        )
-    if top > _M_LOOKS_LIKE_MM:
-        hint = "set --policy.depth_unit=mm" if unit == "m" else "pass metres"
-        raise ValueError(f"depth up to {top:.4g} m looks like millimetres: {hint}")
-    return depth.float()
-
-
-def _check_tactile(tactile: Any, batch: int) -> Tensor:
-    """Validates tactile bits and returns a (B,) long tensor of 0/1."""
-    expected = f"shape (B,) or (B, 1) with values in {{0, 1}}, B={batch}"
-    try:
-        t = torch.as_tensor(
-            np.asarray(tactile.cpu() if torch.is_tensor(tactile) else tactile, dtype=np.float64)
-        )
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"tactile must be numeric, {expected}; got {tactile!r}") from e
-    # (B, 1) from a dataset; (1, B) too: LeRobot stores a (1,)-shaped state as a scalar column, collate
-    # gives (B,), and AddBatchDimensionProcessorStep then takes that for one unbatched state vector.
-    if t.ndim <= 2 and t.numel() == batch and (t.ndim < 2 or 1 in t.shape):
-        t = t.reshape(batch)
-    if t.ndim != 1 or t.shape[0] != batch:
-        raise ValueError(f"tactile must have {expected}; got shape {tuple(t.shape)}")
-    if not bool(((t == 0) | (t == 1)).all()):
-        bad = sorted({float(v) for v in t[(t != 0) & (t != 1)].tolist()})[:5]
-        raise ValueError(f"tactile must have {expected}; got values {bad}")
-    return t.long()

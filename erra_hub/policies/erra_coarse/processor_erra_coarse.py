@@ -1,7 +1,8 @@
 """Pre/post-processors of the ``erra_coarse`` policy.
 
-LeRobot's canonical steps only: rename -> add batch dim -> device -> normalize, and unnormalize -> cpu.
-They move tensors and pass ``task`` and the string labels through untouched; normalisation is the
+LeRobot's canonical steps plus the depth unit: rename -> add batch dim -> depth to metres -> device ->
+normalize, and unnormalize -> cpu. ``DepthToMetresProcessorStep`` (``config.depth_unit``) is the one unit
+conversion of both policies (``erra_hub.policies.checks`` states their input contract). The other steps move tensors and pass ``task`` and the string labels through untouched; normalisation is the
 identity (``ErraCoarseConfig.normalization_mapping``): the policy maps depth to CLIP's range itself.
 Tokenization happens inside the policy, because the tokenizer is part of the checkpoint (the ``tiny``
 vocabulary is built from the training data) and ``predict_next_step`` must work without processors.
@@ -23,6 +24,7 @@ from lerobot.processor import (
 )
 
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
+from erra_hub.policies.processing import DepthToMetresProcessorStep
 
 
 def make_erra_coarse_pre_post_processors(
@@ -36,6 +38,12 @@ def make_erra_coarse_pre_post_processors(
     config.validate_features()  # the string labels never reach the normalizer
     s = make_default_policy_processor_steps(config, dataset_stats)
     return make_policy_processor_pipelines(
-        input_steps=[s.rename_observations, s.add_batch_dim, s.to_device, s.normalize],
+        input_steps=[
+            s.rename_observations,
+            s.add_batch_dim,
+            DepthToMetresProcessorStep(config.depth_unit, config.depth_key),
+            s.to_device,
+            s.normalize,
+        ],
         output_steps=[s.unnormalize, s.to_cpu],
     )

@@ -11,6 +11,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 
 from erra_hub.core.actions import ACTION_NVEC
 from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_HEIGHT, DEPTH_KEY, DEPTH_WIDTH
+from erra_hub.policies.checks import DEPTH_UNITS
 
 PAD_TOKEN = "<pad>"
 UNK_TOKEN = "<unk>"
@@ -50,6 +51,10 @@ class ErraFineConfig(PreTrainedConfig):
     depth_size: tuple[int, int] = (120, 160)  # (H, W) the conv block sees (the authors used 120x160)
     depth_scale_m: float = 0.1  # heights are divided by this (10 cm -> 1.0)
     max_depth_m: float = 10.0  # upper bound of the env's depth space; larger values mean millimetres
+    # Unit of depth in the LeRobot batches the preprocessor receives; it converts them to metres, the
+    # policy's input (both policies: ``erra_hub.policies.checks``). lerobot-train reads the datasets in
+    # --dataset.depth_output_unit (default mm): keep the two equal. ``act`` and PPO always take metres.
+    depth_unit: str = "mm"
     use_tactile: bool = True  # False: the "w/o touch" ablation (the tactile input is zeroed)
 
     # Action-language text encoder (L_e): word embedding + learned positions, masked mean-pool, MLP
@@ -122,6 +127,8 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(
                 f"heightmap_context_dilations must be >= 1, got {self.heightmap_context_dilations}"
             )
+        if self.depth_unit not in DEPTH_UNITS:
+            raise ValueError(f"depth_unit must be one of {DEPTH_UNITS}, got {self.depth_unit!r}")
         if self.encoder not in ("image", "heightmap"):
             raise ValueError(f"encoder must be 'image' or 'heightmap', got {self.encoder!r}")
         if self.depth_scale_m <= 0:

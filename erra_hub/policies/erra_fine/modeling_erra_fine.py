@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 from erra_hub.core.actions import ACTION_NAMES
 from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY
-from erra_hub.policies.checks import all_finite
+from erra_hub.policies.checks import check_depth_m, check_tactile
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.text_encoder import ActionLanguageEncoder, ActionLanguageTokenizer
 
@@ -40,56 +40,24 @@ def downsample_depth(depth_m: Tensor, size: tuple[int, int]) -> Tensor:
     return F.interpolate(depth_m, size=tuple(size), mode="area")
 
 
-def check_depth(depth_m: Tensor, config: ErraFineConfig, allow_downsampled: bool = False) -> Tensor:
-    """Validates a depth batch and returns it as (B, 1, H, W) float32.
+def check_depth(depth_m, config: ErraFineConfig, allow_downsampled: bool = False) -> Tensor:
+    """Validates a depth batch (the shared contract, ``erra_hub.policies.checks``) and its size.
 
-    Accepts (B, H, W) or (B, 1, H, W) metres with (H, W) = ``config.input_depth_shape`` (or
-    ``config.depth_size`` when ``allow_downsampled``).
+    Accepts (B, H, W) or (B, 1, H, W) float metres with (H, W) = ``config.input_depth_shape`` (or
+    ``config.depth_size`` when ``allow_downsampled``); returns (B, 1, H, W) float32.
 
     Raises:
-        ValueError: wrong rank or size, NaN/inf, negative values, or values above
-            ``config.max_depth_m`` (depth in millimetres: pass ``--dataset.depth_output_unit=m``).
+        ValueError: wrong rank or size, NaN/inf, negative values, or values above ``config.max_depth_m``
+            (depth in millimetres: the preprocessor converts it, ``config.depth_unit``).
     """
-    if not isinstance(depth_m, Tensor):
-        depth_m = torch.as_tensor(np.asarray(depth_m))
-    if depth_m.ndim == 3:
-        depth_m = depth_m.unsqueeze(1)
+    depth_m = check_depth_m(depth_m, max_m=config.max_depth_m)
     allowed = {tuple(config.input_depth_shape)} | ({tuple(config.depth_size)} if allow_downsampled else set())
-    if depth_m.ndim != 4 or depth_m.shape[1] != 1 or tuple(depth_m.shape[-2:]) not in allowed:
+    if tuple(depth_m.shape[-2:]) not in allowed:
         raise ValueError(
             f"depth must be (B, H, W) or (B, 1, H, W) metres with (H, W) in {sorted(allowed)}, "
             f"got shape {tuple(depth_m.shape)}"
         )
-    depth_m = depth_m.float()
-    if not all_finite(depth_m):
-        raise ValueError("depth contains NaN or inf")
-    lo, hi = float(depth_m.min()), float(depth_m.max())
-    if lo < 0.0:
-        raise ValueError(f"depth must be >= 0 metres, got min {lo}")
-    if hi > config.max_depth_m:
-        raise ValueError(
-            f"depth max {hi} exceeds max_depth_m={config.max_depth_m}: is it in millimetres? Depth must be "
-            "metres (lerobot-train: --dataset.depth_output_unit=m)"
-        )
     return depth_m
-
-
-def check_tactile(tactile, batch_size: int) -> Tensor:
-    """Returns the tactile bit as (B, 1) float32.
-
-    Accepts (B,) or (B, 1) values in [0, 1], and (1, B): a LeRobot dataset stores a (1,) feature as a
-    scalar column, so a collated batch is (B,) and ``AddBatchDimensionProcessorStep`` then makes it (1, B).
-    """
-    t = tactile if isinstance(tactile, Tensor) else torch.as_tensor(np.asarray(tactile))
-    t = t.float()
-    if t.ndim > 2 or t.numel() != batch_size or (t.ndim == 2 and 1 not in t.shape):
-        raise ValueError(
-            f"tactile must have shape ({batch_size},) or ({batch_size}, 1), got {tuple(t.shape)}"
-        )
-    t = t.reshape(batch_size, 1)
-    if not torch.isfinite(t).all() or float(t.min()) < 0.0 or float(t.max()) > 1.0:
-        raise ValueError(f"tactile must be finite values in [0, 1], got {t.flatten().tolist()[:8]}")
-    return t
 
 
 @dataclass
