@@ -4,7 +4,7 @@
 OUT/
   checkpoints/<step>/pretrained_model/   config.json, model.safetensors, policy_{pre,post}processor*,
                                          ppo_config.json (this run's FinePPOConfig)
-  checkpoints/<step>/training_state/     training_step.json, optimizer_*, rng_state.safetensors, ppo_state.json
+  checkpoints/<step>/training_state/     training_step.json, optimizer_*, rng_state.safetensors
   checkpoints/last -> <step>
   logs/run_<first step>/                 TensorBoard events + progress.csv per run segment (a resume starts a new
                                          one): rollout/success_rate, success/<skill>, time/env_steps_per_s, train/*
@@ -39,7 +39,6 @@ from lerobot.utils.constants import (
     CHECKPOINTS_DIR,
     LAST_CHECKPOINT_LINK,
     PRETRAINED_MODEL_DIR,
-    TRAINING_STATE_DIR,
 )
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
@@ -59,7 +58,6 @@ from erra_hub.rl.wrappers import INFO_ACTION_LANGUAGE, make_skill_env
 logger = logging.getLogger(__name__)
 
 PPO_CONFIG_NAME = "ppo_config.json"
-PPO_STATE_NAME = "ppo_state.json"
 # Fields that may change when resuming (bookkeeping, not the optimisation problem).
 RESUME_MUTABLE = (
     "total_steps",
@@ -77,10 +75,10 @@ RESUME_MUTABLE = (
 class FinePPOConfig:
     """``erra-train-fine`` options. Defaults follow the paper (Adam, lr 1e-4, 32 environments)."""
 
-    output_dir: str = "outputs/erra_fine_ppo"
+    output_dir: str = "outputs/erra_fine_ppo"  # the run's folder: checkpoints/ and logs/
     # Environments
-    envs: int = 32
-    env_id: str = "erra_hub/ErraSkill-v0"
+    envs: int = 32  # parallel environments (the paper's 32)
+    env_id: str = "erra_hub/ErraSkill-v0"  # the fine MDP (one skill per episode)
     env_kwargs: dict[str, Any] = field(default_factory=dict)  # passed to gym.make (JSON on the CLI)
     # ErraSkill-v0: after a successful skill the next episode goes on in the same scene (no rebuild, no
     # scripted prefix; see ErraSkillEnv). Ignored for other env ids.
@@ -92,7 +90,7 @@ class FinePPOConfig:
     seed: int = 0
     # Budget and optimiser
     total_steps: int = 1_000_000  # environment steps (primitives), summed over envs
-    lr: float = 1e-4
+    lr: float = 1e-4  # Adam's learning rate
     # PPO (SB3 names). An episode is one skill of 2-3 primitives, so short rollouts suffice.
     n_steps: int = 16  # per env per rollout: 512 transitions per update with 32 envs
     batch_size: int = 128
@@ -370,9 +368,8 @@ class FinePPORun:
 
     def _load_training_state(self, ckpt: Path) -> None:
         step, _, _ = load_training_state(ckpt, self.model.policy.optimizer, None)
-        state = json.loads((ckpt / TRAINING_STATE_DIR / PPO_STATE_NAME).read_text())
+        # SB3's update counter (the logged train/n_updates) is private: a resumed run counts its own.
         self.model.num_timesteps = step
-        self.model._n_updates = state["n_updates"]
         logger.info("resumed from %s at step %d", ckpt, step)
 
     def save_checkpoint(self) -> Path:
@@ -385,8 +382,6 @@ class FinePPORun:
         self.postprocessor.save_pretrained(pretrained)
         (pretrained / PPO_CONFIG_NAME).write_text(json.dumps(self.cfg.to_dict(), indent=2))
         save_training_state(ckpt, step, self.model.policy.optimizer)
-        state = {"num_timesteps": step, "n_updates": self.model._n_updates}
-        (ckpt / TRAINING_STATE_DIR / PPO_STATE_NAME).write_text(json.dumps(state, indent=2))
         update_last_checkpoint(ckpt)
         self.last_checkpoint = ckpt
         return ckpt

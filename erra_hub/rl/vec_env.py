@@ -8,6 +8,8 @@ travels). Here ``n_workers`` processes each step their share of the environments
 vector step costs the *sum* of a process's primitives and the wait for the slower process is small
 relative to it. The protocol and the auto-reset semantics (``terminal_observation``,
 ``TimeLimit.truncated``, ``reset_infos``) are SB3's; SB3 has no grouped variant, hence this class.
+Only SB3's public API is used (``VecEnv`` and what it hands its subclasses); ``tests/rl/test_vec_env.py``
+runs the same generic vector-env checks against it and against SB3's ``SubprocVecEnv``.
 """
 
 from __future__ import annotations
@@ -18,15 +20,32 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import (
-    CloudpickleWrapper,
-    VecEnv,
-    VecEnvIndices,
-    VecEnvObs,
-    VecEnvStepReturn,
-)
-from stable_baselines3.common.vec_env.patch_gym import _patch_env
-from stable_baselines3.common.vec_env.subproc_vec_env import _stack_obs
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import CloudpickleWrapper, VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+
+def stack_obs(obs_list: Sequence[VecEnvObs], space: spaces.Space) -> VecEnvObs:
+    """One observation per environment -> the batch (environment index first), per the observation space.
+
+    What SB3's ``SubprocVecEnv`` does (its ``_stack_obs`` is private, so it is written out here): a dict of
+    stacked arrays for a ``Dict`` space (in the space's key order), a tuple of them for a ``Tuple`` space,
+    else one stacked array.
+    """
+    if not obs_list:
+        raise ValueError("need observations from at least one environment")
+    if isinstance(space, spaces.Dict):
+        return {key: np.stack([obs[key] for obs in obs_list]) for key in space.spaces}
+    if isinstance(space, spaces.Tuple):
+        return tuple(np.stack([obs[i] for obs in obs_list]) for i in range(len(space.spaces)))
+    return np.stack(obs_list)
+
+
+def _make(fn: Callable[[], gym.Env]) -> gym.Env:
+    env = fn()
+    if not isinstance(env, gym.Env):
+        raise ValueError(f"an env thunk must return a gymnasium.Env, got {type(env).__name__}")
+    return env
 
 
 def _step_one(env: gym.Env, action) -> tuple:
@@ -44,7 +63,7 @@ def _group_worker(remote, parent_remote, env_fns_wrapper: CloudpickleWrapper) ->
     from stable_baselines3.common.env_util import is_wrapped
 
     parent_remote.close()
-    envs = [_patch_env(fn()) for fn in env_fns_wrapper.var]
+    envs = [_make(fn) for fn in env_fns_wrapper.var]
     while True:
         try:
             cmd, data = remote.recv()
@@ -141,7 +160,7 @@ class GroupedSubprocVecEnv(VecEnv):
         results = [r for remote in self.remotes for r in remote.recv()]
         self.waiting = False
         obs, rews, dones, infos, self.reset_infos = zip(*results, strict=True)  # type: ignore[assignment]
-        return _stack_obs(obs, self.observation_space), np.stack(rews), np.stack(dones), infos  # type: ignore[return-value]
+        return stack_obs(obs, self.observation_space), np.stack(rews), np.stack(dones), infos  # type: ignore[return-value]
 
     def reset(self) -> VecEnvObs:
         for remote, grp in zip(self.remotes, self.groups, strict=True):
@@ -150,7 +169,7 @@ class GroupedSubprocVecEnv(VecEnv):
         obs, self.reset_infos = zip(*results, strict=True)  # type: ignore[assignment]
         self._reset_seeds()
         self._reset_options()
-        return _stack_obs(obs, self.observation_space)
+        return stack_obs(obs, self.observation_space)
 
     def close(self) -> None:
         if self.closed:
@@ -172,7 +191,7 @@ class GroupedSubprocVecEnv(VecEnv):
         return [img for remote in self.remotes for img in remote.recv()]
 
     def _by_group(self, indices: VecEnvIndices) -> tuple[list[int], dict[int, list[int]]]:
-        order = [int(i) for i in self._get_indices(indices)]
+        order = [int(i) % self.num_envs for i in self._get_indices(indices)]  # -1: the last env, as SB3
         local: dict[int, list[int]] = {}
         for i in order:
             g, k = self._where[i]

@@ -4,8 +4,9 @@
         [--init outputs/erra_fine_bc/checkpoints/last/pretrained_model] [--resume]
 
 Every field of ``erra_hub.rl.train.FinePPOConfig`` is an option (``--n-steps``, ``--env-kwargs '{...}'``,
-``--use-tactile false``, ...); ``--help`` lists them. argparse rather than draccus because the
-documented command uses dashed options, which draccus does not parse.
+``--use-tactile false``, ...); ``--help`` lists them with the config's field documentation (its comments,
+read as draccus reads them). argparse rather than draccus because the documented command uses dashed
+options, which draccus does not parse.
 """
 
 from __future__ import annotations
@@ -51,6 +52,15 @@ def _parser_type(tp):
     return {bool: _bool, int: int, float: float, str: str}[tp]
 
 
+def field_doc(config_class: type, name: str) -> str:
+    """A config field's documentation: its inline comment, else the comment above it (draccus' rule)."""
+    from draccus.wrappers.docstring import get_attribute_docstring
+
+    doc = get_attribute_docstring(config_class, name)
+    text = doc.comment_inline or doc.docstring_below or doc.comment_above
+    return " ".join(text.split())
+
+
 def build_parser() -> argparse.ArgumentParser:
     from erra_hub.rl.train import FinePPOConfig
 
@@ -62,7 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
         flags = [dashed] if dashed == under else [dashed, under]
         default = getattr(defaults, f.name)
         tp = _parser_type(hints[f.name])
-        kwargs = {"type": tp, "default": default, "dest": f.name, "help": f"default: {default!r}"}
+        doc = field_doc(FinePPOConfig, f.name).replace("%", "%%")  # argparse formats help with %
+        kwargs = {
+            "type": tp,
+            "default": default,
+            "dest": f.name,
+            "help": f"{doc} (default: {default!r})".lstrip(),
+        }
         if tp is _bool:
             kwargs |= {"nargs": "?", "const": True}  # `--resume` alone means true
         parser.add_argument(*flags, **kwargs)

@@ -134,7 +134,6 @@ def test_ppo_trains_saves_and_resumes(tmp_path):
         "training_step.json",
         "optimizer_state.safetensors",
         "rng_state.safetensors",
-        "ppo_state.json",
     ):
         assert (result.checkpoint_dir / "training_state" / name).exists()
 
@@ -169,9 +168,9 @@ def test_ppo_trains_saves_and_resumes(tmp_path):
     assert opt_a.keys() == opt_b.keys()
     for k in opt_a:
         torch.testing.assert_close(opt_a[k]["exp_avg"], opt_b[k]["exp_avg"], atol=0, rtol=0)
-    n_updates = resumed.model._n_updates
     result2 = resumed.learn()
-    assert result2.num_timesteps == 192 and resumed.model._n_updates > n_updates
+    assert result2.num_timesteps == 192
+    assert any(not torch.equal(after[k], v) for k, v in state(resumed.policy).items())  # it trained on
     assert (out / "checkpoints" / "last").resolve().name == "000192"
 
     # resuming with another config is a clear error
@@ -267,3 +266,15 @@ def test_real_skill_env_plugs_in(encoder):
         assert np.isfinite(reward).all() and "is_success" in infos[0]
     finally:
         venv.close()
+
+
+def test_cli_help_shows_the_config_field_docs():
+    from erra_hub.scripts.erra_train_fine import build_parser
+
+    text = " ".join(build_parser().format_help().split())
+    assert (
+        "--env-kwargs ENV_KWARGS, --env_kwargs ENV_KWARGS passed to gym.make (JSON on the CLI) (default: {})"
+        in text
+    )
+    assert '--workers WORKERS Worker processes for "subproc"; the envs are split among them' in text
+    assert "--envs ENVS parallel environments (the paper's 32) (default: 32)" in text
