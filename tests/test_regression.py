@@ -18,15 +18,6 @@ REGENERATE = "if the change is intended, regenerate with `make artifacts` and sa
 
 
 @pytest.fixture(scope="module")
-def world():
-    from erra_hub.sim.world import World
-
-    w = World()
-    yield w
-    w.close()
-
-
-@pytest.fixture(scope="module")
 def stored_traces() -> dict:
     return json.loads(ra.ORACLE_TRACES.read_text())
 

@@ -215,37 +215,23 @@ def _place_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
     return _with_z(pose_to_action(center[0], center[1], 0.0, yaw_now, False), z)
 
 
-def _closed_handle_x(world: World) -> float:
-    """Where the handle is when the drawer is shut (x, metres)."""
-    return world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2
-
-
-def _open_drawer_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
-    """Grip the handle (k = 0), slide it back 14.5 cm and release (k = 1), lift (k = 2)."""
+def _drawer_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
+    """Open: grip the handle (k = 0), slide it back 14.5 cm and release (k = 1), lift (k = 2).
+    Close: descend in front of the handle (k = 0), push the drawer shut (k = 1), lift (k = 2)."""
     if world.drawer is None:
         return _retreat(world, False)
+    opening = ctx.step.skill == Skill.OPEN_DRAWER
     hx, hy = world.drawer.handle_xy(world.client)
-    z = _level_at_most(HANDLE_Z_M)
-    if k == 0:
-        return _with_z(pose_to_action(hx, hy, 0.0, 0.0, True), z)
-    if k == 1:
-        return _with_z(pose_to_action(_closed_handle_x(world) - 0.145, hy, 0.0, 0.0, False), z)
-    return _retreat(world, False, yaw_rad=0.0)
-
-
-def _close_drawer_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
-    """Descend in front of the handle (k = 0), push the drawer shut (k = 1), lift (k = 2)."""
-    if world.drawer is None:
-        return _retreat(world, False)
-    hx, hy = world.drawer.handle_xy(world.client)
-    z = _level_at_most(HANDLE_Z_M)
-    if k == 0:
-        return _with_z(pose_to_action(hx - PUSH_STANDOFF_M, hy, 0.0, 0.0, True), z)
-    if k == 1:
-        return _with_z(
-            pose_to_action(_closed_handle_x(world) - PUSH_STANDOFF_M + 0.02, hy, 0.0, 0.0, True), z
-        )
-    return _retreat(world, True, yaw_rad=0.0)
+    shut_x = world.drawer.front_x_m - HANDLE["standoff"] - HANDLE["size_x"] / 2  # the handle of a shut drawer
+    # (x of the TCP, gripper closed) of the two primitives at handle height; the third rises.
+    if opening:
+        moves = [(hx, True), (shut_x - 0.145, False)]
+    else:
+        moves = [(hx - PUSH_STANDOFF_M, True), (shut_x - PUSH_STANDOFF_M + 0.02, True)]
+    if k < len(moves):
+        x, close = moves[k]
+        return _with_z(pose_to_action(x, hy, 0.0, 0.0, close), _level_at_most(HANDLE_Z_M))
+    return _retreat(world, not opening, yaw_rad=0.0)
 
 
 def _cut_step_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
@@ -264,8 +250,8 @@ SKILL_ACTIONS: dict[Skill, Callable[[World, SkillContext, int], np.ndarray]] = {
     Skill.PLACE_BIN: _place_action,
     Skill.PLACE_BOX: _place_action,
     Skill.PLACE_DRAWER: _place_action,
-    Skill.OPEN_DRAWER: _open_drawer_action,
-    Skill.CLOSE_DRAWER: _close_drawer_action,
+    Skill.OPEN_DRAWER: _drawer_action,
+    Skill.CLOSE_DRAWER: _drawer_action,
     Skill.CUT: _cut_step_action,
 }
 

@@ -33,15 +33,6 @@ def _datasets_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def world():
-    from erra_hub.sim.world import World
-
-    w = World()
-    yield w
-    w.close()
-
-
-@pytest.fixture(scope="session")
 def logged_episode(world, tmp_path_factory) -> LoggedEpisode:
     """A live oracle episode (cut_object, seed 1: 3 decisions, 4 primitives) logged to an .rrd, with
     every observation the hooks saw, recorded independently of the logger."""
