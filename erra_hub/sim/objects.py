@@ -17,6 +17,15 @@ import numpy as np
 import pybullet as p
 from scipy.spatial import ConvexHull
 
+from erra_hub.core.language import (
+    CUTTABLES,
+    DRAWER_ITEMS,
+    NON_ROUND_DISTRACTORS,
+    ROUND_CLASSES,
+    TRASH_CLASSES,
+)
+from erra_hub.core.language import KNIFE as KNIFE_NAME
+
 # Roles an object can play in a scene (DESIGN section 4).
 DRAWER_ITEM, CUTTABLE, KNIFE, TRASH, ROUND, DISTRACTOR, HALF = (
     "drawer_item",
@@ -142,20 +151,12 @@ def split_points(points: np.ndarray, normal: np.ndarray, offset: float) -> tuple
 # ------------------------------------------------------------------------------------------------
 # Movable objects
 # ------------------------------------------------------------------------------------------------
-# name -> (role-independent) nominal geometry; the role is decided by the scene.
-OBJECT_CLASSES = (
-    "cosmetic",
-    "can",
-    "clip",
-    "knife",
-    "apple",
-    "banana",
-    "eggplant",
-    "bottle",
-    "chips",
-    "ball",
-    "orange",
-    "cube",
+# Every object class of the action language's vocabulary (each has a role-independent nominal geometry
+# below; the role is decided by the scene).
+OBJECT_CLASSES: tuple[str, ...] = tuple(
+    dict.fromkeys(
+        (*DRAWER_ITEMS, KNIFE_NAME, *CUTTABLES, *TRASH_CLASSES, *ROUND_CLASSES, *NON_ROUND_DISTRACTORS)
+    )
 )
 
 _COLORS = {
@@ -215,7 +216,7 @@ def make_object(client: int, name: str, role: str, xy, yaw: float, scale: float,
         col = p.createCollisionShape(p.GEOM_SPHERE, radius=r, physicsClientId=client)
         vis = p.createVisualShape(p.GEOM_SPHERE, radius=r, rgbaColor=rgba, physicsClientId=client)
         mass, width, height, z0 = 0.07, 2 * r, 2 * r, r
-    elif name in ("apple", "banana", "eggplant"):
+    elif name in CUTTABLES:  # convex hulls, which the knife splits
         if name == "apple":
             pts = ellipsoid_points(0.031, 0.031, 0.029) * s
         elif name == "banana":
