@@ -27,7 +27,7 @@ test: lint
 	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest tests
 
 # The regression artefacts under tests/artifacts/ (tests/regression_artifacts.py). Only for a change
-# that alters behaviour on purpose; ARGS=oracle or ARGS=policies regenerates one half.
+# that alters behaviour on purpose: ARGS=oracle (the simulator, the oracle, the skills) or ARGS=policies.
 artifacts: $(STAMP)
 	HF_HUB_OFFLINE=1 $(BIN)/python tests/regression_artifacts.py $(ARGS)
 

@@ -4,9 +4,10 @@
 They prove that a refactor changes no behaviour. A change that alters behaviour on purpose (a faster
 simulator, a new network default) regenerates the affected artefacts and says so in its commit:
 
-    python tests/regression_artifacts.py            # everything
-    python tests/regression_artifacts.py oracle     # only the oracle traces (and the scene depth)
-    python tests/regression_artifacts.py policies   # only the policy outputs and the heightmap
+    python tests/regression_artifacts.py            # the oracle traces and the policy outputs
+    python tests/regression_artifacts.py oracle     # only the oracle traces (a simulator change)
+    python tests/regression_artifacts.py policies   # only the policy outputs (a policy change)
+    python tests/regression_artifacts.py scene      # re-render the policies' input depth (rarely)
 
 (``make artifacts`` runs the first.) Everything runs on one CPU thread: multi-threaded reductions may
 round differently, and the comparison is bit-exact.
@@ -16,7 +17,9 @@ What is stored:
   and the SHA-256 of the observed depth, per primitive the action bins, the tactile bit after it, whether
   physics broke and whether the skill succeeded; the episode's success, primitive count and failure.
 - ``scene_depth.npz``: one rendered depth image (uint16 mm) of a seeded scene, the input of the policy
-  and heightmap artefacts (stored, so that they do not change when the simulator does).
+  and heightmap artefacts. It is a fixed input, so that they do not change when the simulator does
+  (rendering itself is pinned by the depth digests of the traces); ``scene`` re-renders it, after which
+  ``policies`` must be regenerated too.
 - ``policies.npz``: the tiny ``erra_coarse`` planner (three depth inputs) and the tiny ``erra_fine``
   policy (image and heightmap encoders), seeded: teacher-forced first-token logits and per-sample losses,
   decoded texts and step indices (coarse); logits, values and argmax actions (fine). Also the heightmap
@@ -215,8 +218,6 @@ def write_oracle() -> None:
 
     world = World()
     try:
-        ARTIFACTS.mkdir(exist_ok=True)
-        np.savez_compressed(SCENE_DEPTH, depth_mm=render_scene_depth(world))
         traces = {}
         for task_id in TASK_IDS:
             traces[task_id] = oracle_trace(world, task_id)
@@ -228,14 +229,27 @@ def write_oracle() -> None:
     ORACLE_TRACES.write_text(json.dumps(traces, indent=1) + "\n")
 
 
+def write_scene() -> None:
+    from erra_hub.sim.world import World
+
+    world = World()
+    try:
+        np.savez_compressed(SCENE_DEPTH, depth_mm=render_scene_depth(world))
+    finally:
+        world.close()
+
+
 def write_policies() -> None:
     np.savez_compressed(POLICIES, **policy_outputs())
 
 
 def main(argv: list[str]) -> None:
     which = argv[0] if argv else "all"
-    if which not in ("all", "oracle", "policies"):
-        raise SystemExit(f"usage: regression_artifacts.py [all|oracle|policies], got {which!r}")
+    if which not in ("all", "oracle", "policies", "scene"):
+        raise SystemExit(f"usage: regression_artifacts.py [all|oracle|policies|scene], got {which!r}")
+    ARTIFACTS.mkdir(exist_ok=True)
+    if which == "scene" or not SCENE_DEPTH.exists():
+        write_scene()
     if which in ("all", "oracle"):
         write_oracle()
     if which in ("all", "policies"):

@@ -14,8 +14,6 @@ import ast
 import sys
 from pathlib import Path
 
-import pytest
-
 PACKAGE = Path(__file__).resolve().parents[1] / "erra_hub"
 FLOOR = {"core", "progress", "digests"}
 # ``import erra_hub`` (the package root, which registers the envs) counts as importing ``envs``.
@@ -112,15 +110,14 @@ def test_the_checker_catches_an_upward_import(tmp_path, monkeypatch):
     assert any("policies imports erra_hub.sim" in f for f in found)
 
 
-@pytest.mark.parametrize("module", ["erra_hub.policies", "erra_hub.core.camera"])
-def test_light_modules_load_without_pybullet(module):
-    """Policies (and the floor) import without the simulator: run in a fresh interpreter that hides it."""
+def test_policies_and_the_floor_load_without_pybullet():
+    """A policy loads and runs on a machine without the simulator: a fresh interpreter that hides PyBullet."""
     import subprocess
 
     code = (
         "import sys; sys.modules['pybullet'] = None; sys.modules['pybullet_data'] = None\n"
-        f"import {module}, erra_hub.policies.erra_coarse.modeling_erra_coarse, "
-        "erra_hub.policies.erra_fine.modeling_erra_fine\n"
+        "import erra_hub.core.camera, erra_hub.policies, erra_hub.policies.erra_coarse.modeling_erra_coarse\n"
+        "import erra_hub.policies.erra_fine.modeling_erra_fine, erra_hub.policies.erra.modeling_erra\n"
         "assert 'erra_hub.sim' not in sys.modules and 'erra_hub.tasks' not in sys.modules, sorted(sys.modules)\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=300)

@@ -33,13 +33,12 @@ def test_unknown_task_id_lists_valid_ids():
 
 
 @pytest.mark.parametrize("task_id", TASK_IDS)
-def test_oracle_reaches_success_on_two_seeds(world, task_id):
-    # Seed 1 is replayed primitive by primitive against its stored trace, whose success is asserted
-    # (tests/test_regression.py); seed 3 here.
-    for seed in (3,):
-        r = run_oracle_episode(world, task_id, seed)
-        assert r.success, (task_id, seed, r.steps, r.failure)
-        assert r.steps[-1] == DONE and all(is_step(s) for s in r.steps)
+def test_oracle_reaches_success(world, task_id):
+    # Seed 3 here; seed 1 is replayed primitive by primitive against its stored trace, whose success is
+    # asserted too (tests/test_regression.py).
+    r = run_oracle_episode(world, task_id, 3)
+    assert r.success, (task_id, r.steps, r.failure)
+    assert r.steps[-1] == DONE and all(is_step(s) for s in r.steps)
 
 
 def test_plan_is_state_dependent_for_drawer_task(world):
