@@ -56,6 +56,22 @@ PrimitiveHook = Callable[
 ]
 
 
+def _run_step(
+    ep: Episode, ctx: SkillContext, obs: Observation, on_primitive: PrimitiveHook | None
+) -> Observation:
+    """The scripted skill of one step, observing after each primitive; returns the last observation."""
+
+    def after(p: ExecutedPrimitive) -> None:
+        nonlocal obs
+        if on_primitive is not None:
+            ok = p.last and p.result.broken is None and skill_succeeded(ep.world, ctx)
+            on_primitive(ep, obs, ctx, p.k, p.action, p.result, p.last, ok)
+        obs = ep.observe()  # before the next primitive, or the next decision
+
+    run_primitives(ctx, lambda k: oracle_action(ep.world, ctx, k), ep.execute, after)
+    return obs
+
+
 def run_oracle_episode(
     world: World,
     task_id: str,
@@ -76,16 +92,7 @@ def run_oracle_episode(
         out.steps.append(nxt)
         if nxt == DONE:
             break
-        ctx = start_skill(world, nxt)
-
-        def after(p: ExecutedPrimitive, ctx: SkillContext = ctx) -> None:
-            nonlocal obs
-            if on_primitive is not None:
-                ok = p.last and p.result.broken is None and skill_succeeded(world, ctx)
-                on_primitive(ep, obs, ctx, p.k, p.action, p.result, p.last, ok)
-            obs = ep.observe()  # before the next primitive, or the next decision
-
-        run_primitives(ctx, lambda k, ctx=ctx: oracle_action(world, ctx, k), ep.execute, after)
+        obs = _run_step(ep, start_skill(world, nxt), obs, on_primitive)
         if ep.failure:
             break
     out.primitives = ep.primitives
