@@ -8,8 +8,9 @@ travels). Here ``n_workers`` processes each step their share of the environments
 vector step costs the *sum* of a process's primitives and the wait for the slower process is small
 relative to it. The protocol and the auto-reset semantics (``terminal_observation``,
 ``TimeLimit.truncated``, ``reset_infos``) are SB3's; SB3 has no grouped variant, hence this class.
-Only SB3's public API is used (``VecEnv`` and what it hands its subclasses); ``tests/rl/test_vec_env.py``
-runs the same generic vector-env checks against it and against SB3's ``SubprocVecEnv``.
+Only SB3's public API is used (``VecEnv`` and what it hands its subclasses); ``tests/rl/test_vec_env_checks.py``
+runs the same generic vector-env checks against it and against SB3's ``SubprocVecEnv``. The workers run
+``erra_hub.rl.vec_worker``, which imports neither SB3 nor torch.
 """
 
 from __future__ import annotations
@@ -18,11 +19,14 @@ import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import cloudpickle
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import CloudpickleWrapper, VecEnv
+from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from erra_hub.rl.vec_worker import group_worker
 
 
 def stack_obs(obs_list: Sequence[VecEnvObs], space: spaces.Space) -> VecEnvObs:
@@ -39,76 +43,6 @@ def stack_obs(obs_list: Sequence[VecEnvObs], space: spaces.Space) -> VecEnvObs:
     if isinstance(space, spaces.Tuple):
         return tuple(np.stack([obs[i] for obs in obs_list]) for i in range(len(space.spaces)))
     return np.stack(obs_list)
-
-
-def _make(fn: Callable[[], gym.Env]) -> gym.Env:
-    env = fn()
-    if not isinstance(env, gym.Env):
-        raise ValueError(f"an env thunk must return a gymnasium.Env, got {type(env).__name__}")
-    return env
-
-
-def _step_one(env: gym.Env, action) -> tuple:
-    observation, reward, terminated, truncated, info = env.step(action)
-    done = terminated or truncated
-    info["TimeLimit.truncated"] = truncated and not terminated
-    reset_info: dict[str, Any] = {}
-    if done:
-        info["terminal_observation"] = observation
-        observation, reset_info = env.reset()
-    return observation, reward, done, info, reset_info
-
-
-def _group_worker(remote, parent_remote, env_fns_wrapper: CloudpickleWrapper) -> None:  # noqa: C901
-    from stable_baselines3.common.env_util import is_wrapped
-
-    parent_remote.close()
-    envs = [_make(fn) for fn in env_fns_wrapper.var]
-    while True:
-        try:
-            cmd, data = remote.recv()
-        except (EOFError, KeyboardInterrupt):
-            break
-        if cmd == "step":
-            remote.send([_step_one(env, a) for env, a in zip(envs, data, strict=True)])
-        elif cmd == "reset":
-            out = []
-            for env, (seed, options) in zip(envs, data, strict=True):
-                out.append(env.reset(seed=seed, **({"options": options} if options else {})))
-            remote.send(out)
-        elif cmd == "render":
-            remote.send([env.render() for env in envs])
-        elif cmd == "close":
-            for env in envs:
-                env.close()
-            remote.close()
-            break
-        elif cmd == "get_spaces":
-            remote.send((envs[0].observation_space, envs[0].action_space))
-        elif cmd == "env_method":
-            idx, name, args, kwargs = data
-            remote.send([envs[i].get_wrapper_attr(name)(*args, **kwargs) for i in idx])
-        elif cmd == "get_attr":
-            idx, name = data
-            remote.send([envs[i].get_wrapper_attr(name) for i in idx])
-        elif cmd == "has_attr":
-            ok = True
-            for env in envs:
-                try:
-                    env.get_wrapper_attr(data)
-                except AttributeError:
-                    ok = False
-            remote.send(ok)
-        elif cmd == "set_attr":
-            idx, name, value = data
-            for i in idx:
-                setattr(envs[i], name, value)
-            remote.send(None)
-        elif cmd == "is_wrapped":
-            idx, cls = data
-            remote.send([is_wrapped(envs[i], cls) for i in idx])
-        else:
-            raise NotImplementedError(f"`{cmd}` is not implemented in the worker")
 
 
 class GroupedSubprocVecEnv(VecEnv):
@@ -138,8 +72,8 @@ class GroupedSubprocVecEnv(VecEnv):
         self.remotes, self.work_remotes = zip(*[ctx.Pipe() for _ in range(n_workers)], strict=True)
         self.processes = []
         for work_remote, remote, grp in zip(self.work_remotes, self.remotes, self.groups, strict=True):
-            fns = CloudpickleWrapper([env_fns[i] for i in grp])
-            process = ctx.Process(target=_group_worker, args=(work_remote, remote, fns), daemon=True)
+            fns = cloudpickle.dumps([env_fns[i] for i in grp])
+            process = ctx.Process(target=group_worker, args=(work_remote, remote, fns), daemon=True)
             process.start()
             self.processes.append(process)
             work_remote.close()

@@ -1,13 +1,12 @@
 """The generic vector-env checks of Stable-Baselines3's own test suite (``tests/test_vec_envs.py``: custom
 calls, terminal observations, every observation space, seeding, SB3's VecEnv wrappers), run against SB3's
-``SubprocVecEnv`` as the reference and against ``GroupedSubprocVecEnv`` (3 envs in 2 processes), which must
+``DummyVecEnv`` as the reference and against ``GroupedSubprocVecEnv`` (3 envs in 2 processes), which must
 behave the same. SB3 does not ship its tests, so the checks are restated here for gymnasium.
 """
 
 from __future__ import annotations
 
 import functools
-import multiprocessing as mp
 import sys
 
 import cloudpickle
@@ -16,7 +15,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import SubprocVecEnv, VecCheckNan, VecFrameStack, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecFrameStack, VecNormalize
 
 from erra_hub.rl.vec_env import GroupedSubprocVecEnv
 
@@ -24,13 +23,11 @@ from erra_hub.rl.vec_env import GroupedSubprocVecEnv
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 N_ENVS = 3
-# fork: the workers start in milliseconds instead of importing torch again (SB3's default, forkserver, is
-# checked once, in test_the_default_start_method_works).
-FORK = "fork" if "fork" in mp.get_all_start_methods() else None
-VEC_ENVS = {
-    "sb3_subproc": functools.partial(SubprocVecEnv, start_method=FORK),
-    "grouped": functools.partial(GroupedSubprocVecEnv, n_workers=2, start_method=FORK),
-}
+# The reference is SB3's DummyVecEnv (the same VecEnv semantics in-process; SB3's SubprocVecEnv workers would
+# import torch, about 3 s each, and its suite runs these checks on both). GroupedSubprocVecEnv runs with
+# SB3's default start method (forkserver, safe in a multi-threaded test process); its workers import numpy
+# and gymnasium only.
+VEC_ENVS = {"sb3_dummy": DummyVecEnv, "grouped": functools.partial(GroupedSubprocVecEnv, n_workers=2)}
 SPACES = {
     "discrete": spaces.Discrete(2),
     "multidiscrete": spaces.MultiDiscrete([2, 3]),
@@ -69,6 +66,10 @@ class SpaceEnv(gym.Env):
     @staticmethod
     def custom_method(dim_0=1, dim_1=1):
         return np.ones((dim_0, dim_1))
+
+    @staticmethod
+    def imported(module: str) -> bool:
+        return module in sys.modules
 
 
 class CountEnv(gym.Env):
@@ -122,6 +123,8 @@ def test_custom_calls_reach_the_right_envs(vec_env):
         assert venv.has_attr("custom_method") and not venv.has_attr("no_such_attribute")
         images = venv.get_images()
         assert len(images) == N_ENVS and images[0].shape == (4, 4, 3)
+        if vec_env == "grouped":  # light workers: the envs, not the learner's torch
+            assert venv.env_method("imported", "torch") == [False] * N_ENVS
     finally:
         venv.close()
 
@@ -149,10 +152,10 @@ def test_terminal_observation_and_truncation(vec_env):
         venv.close()
 
 
-@pytest.mark.parametrize("space_name", [*SPACES, "dict", "tuple"])
+@pytest.mark.parametrize("space_name", ["dict", "tuple"])
 def test_every_observation_space_is_stacked(vec_env, space_name):
-    space = {"dict": spaces.Dict(SPACES), "tuple": spaces.Tuple(tuple(SPACES.values()))}.get(space_name)
-    space = space or SPACES[space_name]
+    """A Dict and a Tuple of every basic space (discrete, multi-discrete, multi-binary, box)."""
+    space = spaces.Dict(SPACES) if space_name == "dict" else spaces.Tuple(tuple(SPACES.values()))
     venv = make(vec_env, [functools.partial(SpaceEnv, space) for _ in range(N_ENVS)])
 
     def check(obs):
@@ -164,8 +167,6 @@ def test_every_observation_space_is_stacked(vec_env, space_name):
             assert isinstance(obs, tuple) and len(obs) == len(space.spaces)
             for values, sub in zip(obs, space.spaces, strict=True):
                 assert len(values) == N_ENVS and all(sub.contains(v) for v in values)
-        else:
-            assert obs.shape[0] == N_ENVS and all(space.contains(v) for v in obs)
 
     try:
         check(venv.reset())
@@ -209,18 +210,5 @@ def test_sb3_wrappers_and_is_wrapped(vec_env):
         for _ in range(5):
             obs, rewards, dones, infos = wrapped.step(np.zeros(N_ENVS, np.int64))
         assert obs.shape == (N_ENVS, 4) and np.isfinite(obs).all() and len(infos) == N_ENVS
-    finally:
-        venv.close()
-
-
-def test_the_default_start_method_works():
-    """SB3's default start method (forkserver where available): fresh workers that import everything."""
-    venv = GroupedSubprocVecEnv([functools.partial(CountEnv, 2) for _ in range(N_ENVS)], n_workers=2)
-    try:
-        assert (venv.reset() == 0).all()
-        _, _, dones, infos = venv.step(np.zeros(N_ENVS, np.int64))
-        assert not dones.any()
-        _, _, dones, infos = venv.step(np.zeros(N_ENVS, np.int64))
-        assert dones.all() and all(i["terminal_observation"][0] == 2 for i in infos)
     finally:
         venv.close()
