@@ -65,8 +65,8 @@ def bench_frame(reps: int = 30) -> float:
 
 def bench_oracle(episodes: int) -> dict:
     """The oracle loop without recording (``erra-oracle``'s), with where its time goes."""
-    from erra_hub.eval.oracle import run_oracle_episode
-    from erra_hub.seeds import episode_seed
+    from erra_hub.core.seeds import episode_seed
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.sim.world import World
 
     world = World()
@@ -121,7 +121,7 @@ def _env_loop(steps: int, seed: int) -> tuple[int, float]:
     import gymnasium as gym
 
     import erra_hub  # noqa: F401  (registers the envs)
-    from erra_hub.seeds import episode_seed
+    from erra_hub.core.seeds import episode_seed
 
     env = gym.make("erra_hub/ErraSkill-v0", continue_task=True)
     env.action_space.seed(seed)

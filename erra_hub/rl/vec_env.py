@@ -8,6 +8,9 @@ travels). Here ``n_workers`` processes each step their share of the environments
 vector step costs the *sum* of a process's primitives and the wait for the slower process is small
 relative to it. The protocol and the auto-reset semantics (``terminal_observation``,
 ``TimeLimit.truncated``, ``reset_infos``) are SB3's; SB3 has no grouped variant, hence this class.
+Only SB3's public API is used (``VecEnv`` and what it hands its subclasses); ``tests/rl/test_vec_env_checks.py``
+runs the same generic vector-env checks against it and against SB3's ``SubprocVecEnv``. The workers run
+``erra_hub.rl.vec_worker``, which imports neither SB3 nor torch.
 """
 
 from __future__ import annotations
@@ -16,80 +19,30 @@ import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import cloudpickle
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import (
-    CloudpickleWrapper,
-    VecEnv,
-    VecEnvIndices,
-    VecEnvObs,
-    VecEnvStepReturn,
-)
-from stable_baselines3.common.vec_env.patch_gym import _patch_env
-from stable_baselines3.common.vec_env.subproc_vec_env import _stack_obs
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from erra_hub.rl.vec_worker import group_worker
 
 
-def _step_one(env: gym.Env, action) -> tuple:
-    observation, reward, terminated, truncated, info = env.step(action)
-    done = terminated or truncated
-    info["TimeLimit.truncated"] = truncated and not terminated
-    reset_info: dict[str, Any] = {}
-    if done:
-        info["terminal_observation"] = observation
-        observation, reset_info = env.reset()
-    return observation, reward, done, info, reset_info
+def stack_obs(obs_list: Sequence[VecEnvObs], space: spaces.Space) -> VecEnvObs:
+    """One observation per environment -> the batch (environment index first), per the observation space.
 
-
-def _group_worker(remote, parent_remote, env_fns_wrapper: CloudpickleWrapper) -> None:  # noqa: C901
-    from stable_baselines3.common.env_util import is_wrapped
-
-    parent_remote.close()
-    envs = [_patch_env(fn()) for fn in env_fns_wrapper.var]
-    while True:
-        try:
-            cmd, data = remote.recv()
-        except (EOFError, KeyboardInterrupt):
-            break
-        if cmd == "step":
-            remote.send([_step_one(env, a) for env, a in zip(envs, data, strict=True)])
-        elif cmd == "reset":
-            out = []
-            for env, (seed, options) in zip(envs, data, strict=True):
-                out.append(env.reset(seed=seed, **({"options": options} if options else {})))
-            remote.send(out)
-        elif cmd == "render":
-            remote.send([env.render() for env in envs])
-        elif cmd == "close":
-            for env in envs:
-                env.close()
-            remote.close()
-            break
-        elif cmd == "get_spaces":
-            remote.send((envs[0].observation_space, envs[0].action_space))
-        elif cmd == "env_method":
-            idx, name, args, kwargs = data
-            remote.send([envs[i].get_wrapper_attr(name)(*args, **kwargs) for i in idx])
-        elif cmd == "get_attr":
-            idx, name = data
-            remote.send([envs[i].get_wrapper_attr(name) for i in idx])
-        elif cmd == "has_attr":
-            ok = True
-            for env in envs:
-                try:
-                    env.get_wrapper_attr(data)
-                except AttributeError:
-                    ok = False
-            remote.send(ok)
-        elif cmd == "set_attr":
-            idx, name, value = data
-            for i in idx:
-                setattr(envs[i], name, value)
-            remote.send(None)
-        elif cmd == "is_wrapped":
-            idx, cls = data
-            remote.send([is_wrapped(envs[i], cls) for i in idx])
-        else:
-            raise NotImplementedError(f"`{cmd}` is not implemented in the worker")
+    What SB3's ``SubprocVecEnv`` does (its ``_stack_obs`` is private, so it is written out here): a dict of
+    stacked arrays for a ``Dict`` space (in the space's key order), a tuple of them for a ``Tuple`` space,
+    else one stacked array.
+    """
+    if not obs_list:
+        raise ValueError("need observations from at least one environment")
+    if isinstance(space, spaces.Dict):
+        return {key: np.stack([obs[key] for obs in obs_list]) for key in space.spaces}
+    if isinstance(space, spaces.Tuple):
+        return tuple(np.stack([obs[i] for obs in obs_list]) for i in range(len(space.spaces)))
+    return np.stack(obs_list)
 
 
 class GroupedSubprocVecEnv(VecEnv):
@@ -119,8 +72,8 @@ class GroupedSubprocVecEnv(VecEnv):
         self.remotes, self.work_remotes = zip(*[ctx.Pipe() for _ in range(n_workers)], strict=True)
         self.processes = []
         for work_remote, remote, grp in zip(self.work_remotes, self.remotes, self.groups, strict=True):
-            fns = CloudpickleWrapper([env_fns[i] for i in grp])
-            process = ctx.Process(target=_group_worker, args=(work_remote, remote, fns), daemon=True)
+            fns = cloudpickle.dumps([env_fns[i] for i in grp])
+            process = ctx.Process(target=group_worker, args=(work_remote, remote, fns), daemon=True)
             process.start()
             self.processes.append(process)
             work_remote.close()
@@ -141,7 +94,7 @@ class GroupedSubprocVecEnv(VecEnv):
         results = [r for remote in self.remotes for r in remote.recv()]
         self.waiting = False
         obs, rews, dones, infos, self.reset_infos = zip(*results, strict=True)  # type: ignore[assignment]
-        return _stack_obs(obs, self.observation_space), np.stack(rews), np.stack(dones), infos  # type: ignore[return-value]
+        return stack_obs(obs, self.observation_space), np.stack(rews), np.stack(dones), infos  # type: ignore[return-value]
 
     def reset(self) -> VecEnvObs:
         for remote, grp in zip(self.remotes, self.groups, strict=True):
@@ -150,7 +103,7 @@ class GroupedSubprocVecEnv(VecEnv):
         obs, self.reset_infos = zip(*results, strict=True)  # type: ignore[assignment]
         self._reset_seeds()
         self._reset_options()
-        return _stack_obs(obs, self.observation_space)
+        return stack_obs(obs, self.observation_space)
 
     def close(self) -> None:
         if self.closed:
@@ -172,7 +125,7 @@ class GroupedSubprocVecEnv(VecEnv):
         return [img for remote in self.remotes for img in remote.recv()]
 
     def _by_group(self, indices: VecEnvIndices) -> tuple[list[int], dict[int, list[int]]]:
-        order = [int(i) for i in self._get_indices(indices)]
+        order = [int(i) % self.num_envs for i in self._get_indices(indices)]  # -1: the last env, as SB3
         local: dict[int, list[int]] = {}
         for i in order:
             g, k = self._where[i]

@@ -17,7 +17,8 @@ import torch
 from coarse_helpers import INPUTS, batch_of, one_thread, random_depth, tiny_config, train_on_synthetic  # noqa: F401 - module-wide autouse fixture
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-from erra_hub.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
+from erra_hub.core.constants import DEPTH_KEY, NEXT_STEP_KEY, PLAN_KEY, STATE_KEY
+from erra_hub.core.language import DONE, all_steps, is_step, split_plan
 from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig, LinearSchedulerConfig
 from erra_hub.policies.erra_coarse.modeling_erra_coarse import CLIP_MEAN, CLIP_STD, ErraCoarsePolicy
 from erra_hub.policies.erra_coarse.synthetic import FEATURES, make_episodes
@@ -26,7 +27,6 @@ from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     build_tiny_tokenizer,
     canonical_text,
 )
-from erra_hub.tasks.language import DONE, all_steps, is_step, split_plan
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +114,7 @@ def test_image_crop_shows_clip_only_the_cropped_part():
 
 
 def test_height_input_is_flat_on_the_empty_table_and_raised_on_objects():
-    from erra_hub.sim.camera import CameraParams
+    from erra_hub.core.camera import CameraParams
     from erra_hub.sim.world import World
 
     policy = ErraCoarsePolicy(tiny_config(depth_input="height"))
@@ -592,12 +592,18 @@ def test_tactile_forms_accepted(policy):
     )
 
 
-def test_depth_unit_mismatch_in_batches_is_caught(policy):
+def test_depth_units_are_converted_by_the_preprocessor_and_mismatches_caught(policy):
+    from erra_hub.policies.erra_coarse.processor_erra_coarse import make_erra_coarse_pre_post_processors
+
     frames = [f for ep in make_episodes(1) for f in ep]
     batch = batch_of(frames)
-    batch[DEPTH_KEY] = batch[DEPTH_KEY] / 1000.0  # metres while the config says mm
+    pre, _ = make_erra_coarse_pre_post_processors(policy.config)  # depth_unit="mm", lerobot-train's default
+    mm = batch | {DEPTH_KEY: batch[DEPTH_KEY] * 1000.0}
+    torch.testing.assert_close(pre(mm)[DEPTH_KEY], batch[DEPTH_KEY], rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match="depth_unit"):
-        policy.forward(batch)
+        pre(batch)  # metres while the config says mm
+    with pytest.raises(ValueError, match="looks like millimetres"):
+        policy.forward(mm)  # millimetres that skipped the preprocessor
     with pytest.raises(ValueError, match="tactile"):
         policy.forward(batch_of(frames) | {STATE_KEY: torch.full((len(frames), 1), 3.0)})
     no_state = {k: v for k, v in batch_of(frames).items() if k != STATE_KEY}

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
+from erra_hub.core.language import DONE, is_step, parse_step
 from erra_hub.envs.episode import Episode
-from erra_hub.eval.oracle import run_oracle_episode
+from erra_hub.envs.oracle import run_oracle_episode
 from erra_hub.sim.world import World
 from erra_hub.tasks import FAMILIES, TASK_IDS, TASKS, make_task, resolve_task_ids
-from erra_hub.tasks.language import DONE, is_step, parse_step
 from erra_hub.tasks.skills import run_skill
 
 
@@ -33,11 +33,12 @@ def test_unknown_task_id_lists_valid_ids():
 
 
 @pytest.mark.parametrize("task_id", TASK_IDS)
-def test_oracle_reaches_success_on_two_seeds(world, task_id):
-    for seed in (1, 3):
-        r = run_oracle_episode(world, task_id, seed)
-        assert r.success, (task_id, seed, r.steps, r.failure)
-        assert r.steps[-1] == DONE and all(is_step(s) for s in r.steps)
+def test_oracle_reaches_success(world, task_id):
+    # Seed 3 here; seed 1 is replayed primitive by primitive against its stored trace, whose success is
+    # asserted too (tests/test_regression.py).
+    r = run_oracle_episode(world, task_id, 3)
+    assert r.success, (task_id, r.steps, r.failure)
+    assert r.steps[-1] == DONE and all(is_step(s) for s in r.steps)
 
 
 def test_plan_is_state_dependent_for_drawer_task(world):

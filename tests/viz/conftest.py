@@ -33,19 +33,10 @@ def _datasets_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def world():
-    from erra_hub.sim.world import World
-
-    w = World()
-    yield w
-    w.close()
-
-
-@pytest.fixture(scope="session")
 def logged_episode(world, tmp_path_factory) -> LoggedEpisode:
     """A live oracle episode (cut_object, seed 1: 3 decisions, 4 primitives) logged to an .rrd, with
     every observation the hooks saw, recorded independently of the logger."""
-    from erra_hub.eval.oracle import run_oracle_episode
+    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.viz.hooks import OracleViz
     from erra_hub.viz.logger import EpisodeLogger, VizSink
 
@@ -81,7 +72,7 @@ def logged_episode(world, tmp_path_factory) -> LoggedEpisode:
 def _write_dataset(root, repo_id: str, features: dict, episodes: list[list[dict]]):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from erra_hub.constants import FPS, ROBOT_TYPE
+    from erra_hub.core.constants import FPS, ROBOT_TYPE
 
     ds = LeRobotDataset.create(
         repo_id, fps=FPS, features=features, root=root, robot_type=ROBOT_TYPE, use_videos=False

@@ -1,7 +1,8 @@
 """The oracle loop: the oracle planner with the scripted skills on one continuous task episode.
 
 This is the reference closed loop (planner -> skill -> observe -> planner ...) with both sides
-scripted. The data generator records it; ``erra-oracle`` measures it.
+scripted. The data generator (``datasets``) records it, ``erra-oracle`` and the evaluation (``eval``)
+measure it, the Rerun views show it: it lives here, under all of them, so none depends on another.
 
 Both sides decide from the simulator's state, so the loop renders only the frames a hook receives: an
 ``on_primitive`` hook gets the frame before every primitive, an ``on_decision`` hook the frame before
@@ -17,10 +18,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from erra_hub.core.language import DONE
 from erra_hub.envs.episode import Episode, Observation
 from erra_hub.sim.world import PrimitiveResult, World
-from erra_hub.tasks.language import DONE
-from erra_hub.tasks.skills import SkillContext, oracle_action, skill_succeeded, start_skill
+from erra_hub.tasks.skills import (
+    ExecutedPrimitive,
+    SkillContext,
+    oracle_action,
+    run_primitives,
+    skill_succeeded,
+    start_skill,
+)
 
 
 @dataclass
@@ -53,6 +61,28 @@ PrimitiveHook = Callable[
 ]
 
 
+def _run_step(
+    ep: Episode,
+    ctx: SkillContext,
+    obs: Observation | None,
+    on_primitive: PrimitiveHook | None,
+    observe_decisions: bool,
+) -> Observation | None:
+    """The scripted skill of one step; returns the observation for the next decision (None: no hook wants
+    frames). Renders after every primitive only for an ``on_primitive`` hook, else after the step's last."""
+
+    def after(p: ExecutedPrimitive) -> None:
+        nonlocal obs
+        if on_primitive is not None:
+            ok = p.last and p.result.broken is None and skill_succeeded(ep.world, ctx)
+            on_primitive(ep, obs, ctx, p.k, p.action, p.result, p.last, ok)
+        if on_primitive is not None or (observe_decisions and p.last):
+            obs = ep.observe()  # before the next primitive, or the next decision
+
+    run_primitives(ctx, lambda k: oracle_action(ep.world, ctx, k), ep.execute, after)
+    return obs
+
+
 def run_oracle_episode(
     world: World,
     task_id: str,
@@ -60,6 +90,7 @@ def run_oracle_episode(
     on_decision: DecisionHook | None = None,
     on_primitive: PrimitiveHook | None = None,
 ) -> OracleEpisode:
+    """Runs the oracle on a fresh seeded episode until it says "Done", physics breaks or the budget ends."""
     t0 = time.perf_counter()
     ep = Episode(world, task_id, seed)
     budget = decision_budget(len(ep.oracle_plan()))
@@ -74,18 +105,7 @@ def run_oracle_episode(
         out.steps.append(nxt)
         if nxt == DONE:
             break
-        ctx = start_skill(world, nxt)
-        for k in range(ctx.step.length):
-            action = oracle_action(world, ctx, k)
-            result = ep.execute(action)
-            last = k == ctx.step.length - 1 or result.broken is not None
-            ok = last and result.broken is None and skill_succeeded(world, ctx)
-            if on_primitive is not None:
-                on_primitive(ep, obs, ctx, k, action, result, last, ok)
-            if observe_each_primitive or (observe_decisions and (last or result.broken)):
-                obs = ep.observe()
-            if result.broken:
-                break
+        obs = _run_step(ep, start_skill(world, nxt), obs, on_primitive, observe_decisions)
         if ep.failure:
             break
     out.primitives = ep.primitives
