@@ -41,6 +41,17 @@ TREE = HERE.parents[1]
 
 
 # -- one measurement (runs in the tree on sys.path) ---------------------------------------------------
+def _seed_and_oracle():
+    """``episode_seed`` and ``run_oracle_episode`` where this tree has them (older trees: their old homes)."""
+    try:
+        from erra_hub.core.seeds import episode_seed
+        from erra_hub.envs.oracle import run_oracle_episode
+    except ImportError:  # before the core floor (issue 19)
+        from erra_hub.eval.oracle import run_oracle_episode
+        from erra_hub.seeds import episode_seed
+    return episode_seed, run_oracle_episode
+
+
 def bench_frame(reps: int = 30) -> float:
     """Median seconds of one bare 240x320 TinyRenderer frame of a Panda and 8 small cubes on a plane."""
     import pybullet as p
@@ -65,9 +76,9 @@ def bench_frame(reps: int = 30) -> float:
 
 def bench_oracle(episodes: int) -> dict:
     """The oracle loop without recording (``erra-oracle``'s), with where its time goes."""
-    from erra_hub.core.seeds import episode_seed
-    from erra_hub.envs.oracle import run_oracle_episode
     from erra_hub.sim.world import World
+
+    episode_seed, run_oracle_episode = _seed_and_oracle()
 
     world = World()
     run_oracle_episode(world, TASKS[0], episode_seed("test", 1000))  # warm caches and files
@@ -121,7 +132,8 @@ def _env_loop(steps: int, seed: int) -> tuple[int, float]:
     import gymnasium as gym
 
     import erra_hub  # noqa: F401  (registers the envs)
-    from erra_hub.core.seeds import episode_seed
+
+    episode_seed, _ = _seed_and_oracle()
 
     env = gym.make("erra_hub/ErraSkill-v0", continue_task=True)
     env.action_space.seed(seed)

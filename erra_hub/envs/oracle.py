@@ -6,8 +6,9 @@ measure it, the Rerun views show it: it lives here, under all of them, so none d
 
 Both sides decide from the simulator's state, so the loop renders only the frames a hook receives: an
 ``on_primitive`` hook gets the frame before every primitive, an ``on_decision`` hook the frame before
-every decision, and without hooks nothing is rendered. (The depth noise has its own stream, so skipping
-frames changes no trajectory.)
+every decision, and without hooks nothing is rendered. (A frame's noise is a function of the seed and
+the physics-step count, see ``Episode.observe``: skipping frames changes neither the trajectory nor the
+frames that are rendered.)
 """
 
 from __future__ import annotations
@@ -95,8 +96,7 @@ def run_oracle_episode(
     ep = Episode(world, task_id, seed)
     budget = decision_budget(len(ep.oracle_plan()))
     out = OracleEpisode(task_id, ep.seed, False)
-    observe_each_primitive = on_primitive is not None
-    observe_decisions = observe_each_primitive or on_decision is not None
+    observe_decisions = on_primitive is not None or on_decision is not None
     obs = ep.observe() if observe_decisions else None
     for _ in range(budget):
         nxt = ep.oracle_next_step()
