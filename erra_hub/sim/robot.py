@@ -37,6 +37,7 @@ WAYPOINT_STEP_M = 0.012  # Cartesian spacing of IK waypoints (straight-line moti
 STEPS_PER_WAYPOINT = 3
 YAW_STEP_PER_WAYPOINT = 0.12  # rad
 IK_ITERATIONS = 80
+SETTLE_MAX_STEPS, SETTLE_CHECK_STEPS, SETTLE_TOL_M = 60, 5, 1.5e-3  # after the last waypoint
 IK_RESIDUAL = 1e-4  # 0.1 mm (warm-started from the current joints: converges in ~half the iterations)
 GRIPPER_CLOSE_STEPS, GRIPPER_OPEN_STEPS = 60, 40  # at most; the fingers move at <= 0.2 m/s
 GRIPPER_MIN_STEPS, GRIPPER_CHECK_STEPS = 12, 4
@@ -211,9 +212,9 @@ class PandaRobot:
         # Settle on the final pose.
         q = self._ik(target_m, yaw_rad)
         self._hold_arm(q)
-        for _ in range(12):
-            self._step(5)
-            if np.linalg.norm(self.tcp_position() - target_m) < 1.5e-3:
+        for _ in range(SETTLE_MAX_STEPS // SETTLE_CHECK_STEPS):
+            self._step(SETTLE_CHECK_STEPS)
+            if np.linalg.norm(self.tcp_position() - target_m) < SETTLE_TOL_M:
                 break
 
     def set_gripper(self, closed: bool) -> None:
