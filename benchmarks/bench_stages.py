@@ -13,7 +13,8 @@ with ``PYTHONPATH`` set to the tree, the commands the quickstart's stages run:
 - ``evaluate``: ``erra-eval --agent=erra --split=seen --workers=2`` of the given models, then the
   quickstart's extra ``--split=unseen_verb_noun --plan-only``, ``--trials-per-task`` trials per task.
 
-Both trees load the same models, so the difference is the code's. Prints and writes (``<out>/bench_stages.json``
+Both trees load the same weights, so the difference is the code's (``--baseline-fine``: the motor
+policy's checkpoint with its config rewritten for an older tree, e.g. without fields added since). Prints and writes (``<out>/bench_stages.json``
 and ``.md``) the wall seconds of each and the speed-up (baseline seconds / these seconds, medians).
 Target (issue 16): generate and evaluate each >= 1.6x.
 """
@@ -46,7 +47,7 @@ def _timed(cmd: list[str], tree: Path, log: Path) -> float:
     return time.perf_counter() - t
 
 
-def run_tree(tree: Path, args: argparse.Namespace, work: Path, log: Path) -> dict:
+def run_tree(tree: Path, coarse: Path, fine: Path, args: argparse.Namespace, work: Path, log: Path) -> dict:
     py = sys.executable
     root = work / "data"
     shutil.rmtree(root, ignore_errors=True)
@@ -66,8 +67,8 @@ def run_tree(tree: Path, args: argparse.Namespace, work: Path, log: Path) -> dic
         py,
         "-m",
         "erra_hub.scripts.erra_eval",
-        f"--coarse={args.coarse.resolve()}",
-        f"--fine={args.fine.resolve()}",
+        f"--coarse={coarse.resolve()}",
+        f"--fine={fine.resolve()}",
         "--tasks=all",
         f"--trials-per-task={args.trials_per_task}",
         "--workers=2",
@@ -87,6 +88,12 @@ def main() -> None:
     ap.add_argument("--baseline-tree", type=Path, required=True)
     ap.add_argument("--coarse", type=Path, required=True, help="planner checkpoint (pretrained_model dir)")
     ap.add_argument("--fine", type=Path, required=True, help="motor policy checkpoint")
+    ap.add_argument(
+        "--baseline-fine",
+        type=Path,
+        default=None,
+        help="the same motor-policy weights with a config the older tree reads (default: --fine)",
+    )
     ap.add_argument("--episodes-per-task", type=int, default=10)
     ap.add_argument("--trials-per-task", type=int, default=5)
     ap.add_argument("--reps", type=int, default=1)
@@ -98,12 +105,13 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / "bench_stages.log"
     trees = {"baseline": args.baseline_tree.resolve(), "current": TREE}
+    models = {"baseline": (args.coarse, args.baseline_fine or args.fine), "current": (args.coarse, args.fine)}
     runs: dict[str, list[dict]] = {k: [] for k in trees}
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench_stages_") as tmp:
         for rep in range(args.reps):
             for name, tree in trees.items():
-                r = run_tree(tree, args, Path(tmp) / name, log)
+                r = run_tree(tree, *models[name], args, Path(tmp) / name, log)
                 runs[name].append(r)
                 print(f"[bench_stages] rep {rep + 1} {name} ({tree}): {r}", flush=True)
     med = {
