@@ -372,6 +372,27 @@ def _launch_chromium(chromium: str, profile: Path, log: Path) -> tuple[subproces
     raise CheckError(f"Chromium did not open its DevTools port within 60 s; see {log}")
 
 
+def _stop_group(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Terminates ``proc`` and every process of its group (``rerun``'s native server is a child of the
+    ``rerun`` wrapper, and outlives a plain ``terminate``); SIGKILL after ``timeout_s``."""
+    import contextlib
+    import signal
+
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        proc.poll()  # reap the leader, or its zombie keeps the group alive
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=5)
+
+
 def _serve(rerun_bin: str, rrd: Path, log: Path) -> tuple[subprocess.Popen, str]:
     """``rerun --serve-web FILE.rrd`` on free ports; returns the process and the viewer URL."""
     web, grpc = _free_port(), _free_port()
@@ -379,6 +400,7 @@ def _serve(rerun_bin: str, rrd: Path, log: Path) -> tuple[subprocess.Popen, str]
         [rerun_bin, "--serve-web", str(rrd), "--web-viewer-port", str(web), "--port", str(grpc)],
         stdout=log.open("w"),
         stderr=subprocess.STDOUT,
+        start_new_session=True,  # its own process group: the `rerun` wrapper execs a native child
     )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -389,7 +411,7 @@ def _serve(rerun_bin: str, rrd: Path, log: Path) -> tuple[subprocess.Popen, str]
             return proc, f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
         except OSError:
             time.sleep(0.3)
-    proc.kill()
+    _stop_group(proc)
     raise CheckError(f"the web viewer did not answer within 60 s; see {log}")
 
 
@@ -451,8 +473,7 @@ def screenshot_viewer(rrd: Path, out: Path, timeout_s: float = 90.0, install: bo
         if browser is not None:
             browser.terminate()
             browser.wait(timeout=30)
-        server.terminate()
-        server.wait(timeout=30)
+        _stop_group(server)
         shutil.rmtree(profile, ignore_errors=True)
 
 

@@ -102,3 +102,24 @@ def test_missing_tools_exit_2_with_how_to_install(monkeypatch, tmp_path, capsys)
     with pytest.raises(vc.CheckError, match="pip install 'rerun-sdk"):
         vc.find_rerun()
     assert not (tmp_path / "out").exists()  # nothing recorded before the tools were found
+
+
+def test_stopping_the_server_ends_its_children_too():
+    """``rerun`` is a wrapper whose native server is a child: stopping the wrapper alone leaves it running."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    def group() -> list[str]:
+        return subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
+
+    code = "import subprocess, time; subprocess.Popen(['sleep', '120']); time.sleep(120)"
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    deadline = time.monotonic() + 10
+    while len(group()) < 2 and time.monotonic() < deadline:  # until the child is up
+        time.sleep(0.05)
+    assert len(group()) == 2
+    vc._stop_group(proc, timeout_s=10)
+    assert proc.poll() is not None and group() == []
+    assert os.getpgid(os.getpid()) != proc.pid  # our own group was never signalled
