@@ -58,18 +58,22 @@ class TcpPose:
 
 
 @functools.cache
-def lowpoly_panda_urdf() -> str:
-    """``pybullet_data``'s Panda with its collision meshes as visuals (same links, joints, dynamics).
-
-    Written once per machine into the temp dir (atomically: parallel workers may race), named by the
-    hash of its text so an updated ``pybullet_data`` gets its own file.
-    """
+def _lowpoly_panda() -> tuple[str, Path]:
     root = Path(pybullet_data.getDataPath()) / "franka_panda"
     text = (root / "panda.urdf").read_text()
     text = re.sub(r"package://meshes/visual/(\w+)\.obj", r"package://meshes/collision/\1.obj", text)
     text = text.replace("package://", f"{root}/")
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    path = Path(tempfile.gettempdir()) / "erra_hub" / f"panda_lowpoly_{digest}.urdf"
+    return text, Path(tempfile.gettempdir()) / "erra_hub" / f"panda_lowpoly_{digest}.urdf"
+
+
+def lowpoly_panda_urdf() -> str:
+    """``pybullet_data``'s Panda with its collision meshes as visuals (same links, joints, dynamics).
+
+    Written into the temp dir when missing (atomically: parallel workers may race), named by the hash of
+    its text so an updated ``pybullet_data`` gets its own file.
+    """
+    text, path = _lowpoly_panda()
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".urdf")
