@@ -100,13 +100,14 @@ def bench_oracle(episodes: int) -> dict:
 
 
 def bench_parts(reps: int) -> dict:
-    """Seconds of one observation, one primitive and one episode reset (scene build)."""
+    """Seconds of one observation (and of the bare ``getCameraImage`` of the same scene), one primitive and
+    one episode reset (scene build)."""
     from erra_hub.envs.episode import Episode
     from erra_hub.sim.world import World
     from erra_hub.tasks.skills import oracle_action, start_skill
 
     world = World()
-    observe, prim, reset = [], [], []
+    observe, bare, prim, reset = [], [], [], []
     for i in range(reps):
         t = time.perf_counter()
         ep = Episode(world, "clean_table", 2 * i + 1)
@@ -120,9 +121,13 @@ def bench_parts(reps: int) -> dict:
             t = time.perf_counter()
             ep.observe()
             observe.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            world.camera.raw_zbuffer()
+            bare.append(time.perf_counter() - t)
     world.close()
     return {
         "observe_s": float(np.median(observe)),
+        "render_overhead_ratio": float(np.median(observe) / np.median(bare)),
         "primitive_s": float(np.median(prim)),
         "episode_reset_s": float(np.median(reset)),
     }
@@ -233,6 +238,7 @@ def render_md(report: dict) -> str:
         "oracle_decision_over_frame",
         "oracle_decisions_per_s",
         "observe_s",
+        "render_overhead_ratio",
         "primitive_s",
         "episode_reset_s",
         "env_steps_per_s_w1",

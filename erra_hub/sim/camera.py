@@ -36,7 +36,7 @@ class DepthCamera:
         return CameraModel(self.params, self.width, self.height)
 
     def raw_zbuffer(self) -> np.ndarray:
-        """The bare ``getCameraImage`` call (the benchmark's reference)."""
+        """The bare ``getCameraImage`` call: the z-buffer, before linearisation and noise."""
         out = p.getCameraImage(
             self.width,
             self.height,

@@ -38,7 +38,7 @@ STEPS_PER_WAYPOINT = 3
 YAW_STEP_PER_WAYPOINT = 0.12  # rad
 IK_ITERATIONS = 80
 SETTLE_MAX_STEPS, SETTLE_CHECK_STEPS, SETTLE_TOL_M = 60, 5, 1.5e-3  # after the last waypoint
-IK_RESIDUAL = 1e-4  # 0.1 mm (warm-started from the current joints: converges in ~half the iterations)
+IK_RESIDUAL = 1e-4  # 0.1 mm: IK starts from the current joints, so it mostly stops before IK_ITERATIONS
 GRIPPER_CLOSE_STEPS, GRIPPER_OPEN_STEPS = 60, 40  # at most; the fingers move at <= 0.2 m/s
 GRIPPER_MIN_STEPS, GRIPPER_CHECK_STEPS = 12, 4
 FINGER_STOPPED_M_S = 0.005

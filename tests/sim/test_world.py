@@ -1,5 +1,6 @@
 import numpy as np
 import pybullet as p
+import pybullet_data
 import pytest
 
 from erra_hub.core.actions import Z_LEVELS, pose_to_action
@@ -141,8 +142,6 @@ def test_camera_sees_the_arm_through_its_collision_meshes(world):
     files = {s[4].decode() for s in shapes if s[4]}
     assert files and all("/meshes/collision/" in f for f in files)
     # Only the visual meshes changed: every link, joint and collision mesh is pybullet_data's Panda.
-    import pybullet_data
-
     urdf = f"{pybullet_data.getDataPath()}/franka_panda/panda.urdf"
     ref = p.loadURDF(urdf, useFixedBase=True, physicsClientId=world.client)
     assert p.getNumJoints(ref, physicsClientId=world.client) == p.getNumJoints(

@@ -123,6 +123,11 @@ def mask_words(
     return "".join(out)
 
 
+def _with_pooled(states: Tensor) -> Tensor:
+    """(n, hidden) token states -> (1 + n, hidden): their mean (sentence-transformers' pooling) first."""
+    return torch.cat([states.mean(0, keepdim=True), states], 0)
+
+
 class FrozenLanguageEncoder(nn.Module):
     """A frozen BERT encoder with a per-text cache.
 
@@ -158,35 +163,29 @@ class FrozenLanguageEncoder(nn.Module):
         """(1 + n, hidden) for one text, alone in its batch: no padding, so the states are a function of
         the text only (a padded batch changes the float rounding with its other members)."""
         device = next(self.model.parameters()).device
-        ids = self.tokenizer(text, return_tensors="pt")["input_ids"]
-        if ids.shape[1] > self.max_tokens:  # cut to max_tokens WordPiece tokens, [CLS] included
-            warnings.warn(
-                f"instruction longer than max_instruction_tokens={self.max_tokens} WordPiece tokens; "
-                "truncated",
-                stacklevel=4,
-            )
-            ids = ids[:, : self.max_tokens]
-        out = self.model(input_ids=ids.to(device)).last_hidden_state[0]
-        return torch.cat([out.mean(0, keepdim=True), out], 0)
+        ids = self._truncated(self.tokenizer(text, return_tensors="pt"))["input_ids"]
+        return _with_pooled(self.model(input_ids=ids.to(device)).last_hidden_state[0])
+
+    def _truncated(self, x: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Cuts tokenised texts to ``max_tokens`` WordPiece tokens ([CLS] included), with a warning."""
+        if x["input_ids"].shape[1] <= self.max_tokens:
+            return x
+        warnings.warn(
+            f"instruction longer than max_instruction_tokens={self.max_tokens} WordPiece tokens; truncated",
+            stacklevel=5,
+        )
+        return {k: v[:, : self.max_tokens] for k, v in x.items()}
 
     @torch.no_grad()
     def _encode_batch(self, texts: list[str]) -> dict[str, Tensor]:
         """``_encode_one`` for many texts in one padded forward pass (equal up to float rounding)."""
         device = next(self.model.parameters()).device
-        x = self.tokenizer(texts, return_tensors="pt", padding=True)
-        if x["input_ids"].shape[1] > self.max_tokens:
-            warnings.warn(
-                f"instruction longer than max_instruction_tokens={self.max_tokens} WordPiece tokens; "
-                "truncated",
-                stacklevel=4,
-            )
-            x = {k: v[:, : self.max_tokens] for k, v in x.items()}
+        x = self._truncated(self.tokenizer(texts, return_tensors="pt", padding=True))
         states = self.model(**{k: v.to(device) for k, v in x.items()}).last_hidden_state
-        out = {}
-        for i, text in enumerate(texts):
-            row = states[i, : int(x["attention_mask"][i].sum())]
-            out[text] = torch.cat([row.mean(0, keepdim=True), row], 0)
-        return out
+        lengths = x["attention_mask"].sum(1).tolist()
+        return {
+            text: _with_pooled(states[i, :n]) for i, (text, n) in enumerate(zip(texts, lengths, strict=True))
+        }
 
     def encode(self, texts: list[str]) -> tuple[Tensor, Tensor]:
         """Returns (states (B, L, hidden), lengths (B,)); rows zero-padded after their length.
@@ -199,7 +198,7 @@ class FrozenLanguageEncoder(nn.Module):
         missing = [t for t in dict.fromkeys(texts) if t not in self._cache]
         masked = [t for t in missing if MASK_TOKEN in t]
         for text in missing:
-            if MASK_TOKEN not in text:
+            if text not in masked:
                 self._cache[text] = self._encode_one(text)
         if masked:
             self._cache.update(self._encode_batch(masked))
