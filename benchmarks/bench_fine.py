@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 import erra_hub  # noqa: F401  (registers the envs)
+from erra_hub.core.actions import ACTION_NAMES, action_to_pose
 from erra_hub.core.language import TEMPLATES, Skill, parse_step
 from erra_hub.core.seeds import episode_seed
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
@@ -50,8 +51,14 @@ def load_policy(path: str | None) -> ErraFinePolicy:
     return ErraFinePolicy.from_pretrained(path, config=cfg).eval()
 
 
-def run_skill(env: gym.Env, seed: int, policy: ErraFinePolicy | None) -> tuple[str, bool, float]:
-    """One skill episode from test seed ``seed``; ``policy=None`` runs the oracle. Returns (text, success, return)."""
+def run_skill(
+    env: gym.Env, seed: int, policy: ErraFinePolicy | None, trace: list | None = None
+) -> tuple[str, bool, float]:
+    """One skill episode from test seed ``seed``; ``policy=None`` runs the oracle. Returns (text, success, return).
+
+    With ``trace`` (a list) every primitive appends ``(policy bins, oracle bins)`` for the state the policy
+    acted in: the oracle's label is the scripted skill's action for that very state (``info["oracle_action"]``).
+    """
     obs, info = env.reset(seed=seed)
     text, done, ret = info["action_language"], False, 0.0
     while not done:
@@ -59,10 +66,82 @@ def run_skill(env: gym.Env, seed: int, policy: ErraFinePolicy | None) -> tuple[s
             action = info["oracle_action"]
         else:
             action = policy.act(obs["depth"][None], [obs["action_language"]], obs["tactile"])[0]
+        if trace is not None:
+            trace.append(
+                (
+                    np.asarray(action).tolist(),
+                    np.asarray(info["oracle_action"]).tolist(),
+                    valid_targets_xy(env),
+                )
+            )
         obs, reward, term, trunc, info = env.step(action)
         ret += float(reward)
         done = term or trunc
     return text, bool(info["is_success"]), ret
+
+
+def valid_targets_xy(env: gym.Env) -> list[list[float]]:
+    """(x, y) of every object the current skill may act on (a grasp of "an object" takes any of them)."""
+    ctx, world = env.unwrapped.ctx, env.unwrapped.world
+    keys = [k for k in (ctx.target, *ctx.alternatives) if k is not None and k in world.objects]
+    return [world.position(k)[:2].tolist() for k in dict.fromkeys(keys)]
+
+
+def primitive_errors(trace: list) -> list[dict]:
+    """Per primitive: the policy's bins minus the oracle's, the commanded-position error in metres, and the
+    distance from the commanded (x, y) to the nearest object the skill may act on."""
+    rows = []
+    for k, (a, o, valid) in enumerate(trace):
+        pa, po = action_to_pose(np.asarray(a)), action_to_pose(np.asarray(o))
+        near = min((float(np.hypot(pa.x_m - x, pa.y_m - y)) for x, y in valid), default=None)
+        rows.append(
+            {
+                "primitive": k,
+                "policy": a,
+                "oracle": o,
+                "d_bins": [int(x - y) for x, y in zip(a, o, strict=True)],
+                "xy_error_m": float(np.hypot(pa.x_m - po.x_m, pa.y_m - po.y_m)),
+                "z_error_m": float(pa.z_m - po.z_m),
+                "nearest_valid_object_m": near,
+            }
+        )
+    return rows
+
+
+def diagnosis(failures: list[dict]) -> dict:
+    """Summary of the failed episodes of one skill: which coordinate was off, at which primitive."""
+    if not failures:
+        return {"failed": 0}
+    prims = [p for f in failures for p in f["primitives"]]
+    first = [f["primitives"][0] for f in failures]
+    out = {"failed": len(failures)}
+    for k in sorted({p["primitive"] for p in prims}):
+        ps = [p for p in prims if p["primitive"] == k]
+        near = [p["nearest_valid_object_m"] for p in ps if p["nearest_valid_object_m"] is not None]
+        out[f"primitive_{k}"] = {
+            "xy_error_m_median": float(np.median([p["xy_error_m"] for p in ps])),
+            # the hand went to some valid object (within 3 cm) but not the oracle's one
+            "share_at_another_valid_object": float(
+                np.mean(
+                    [
+                        p["nearest_valid_object_m"] < 0.03 and p["xy_error_m"] > 0.03
+                        for p in ps
+                        if p["nearest_valid_object_m"] is not None
+                    ]
+                )
+            )
+            if near
+            else None,
+            **{
+                f"share_{name}_off": float(np.mean([p["d_bins"][i] != 0 for p in ps]))
+                for i, name in enumerate(ACTION_NAMES)
+            },
+        }
+    # the first primitive alone decides most skills (where the hand goes down)
+    out["first_xy_within_1_bin"] = float(
+        np.mean([abs(p["d_bins"][0]) <= 1 and abs(p["d_bins"][1]) <= 1 for p in first])
+    )
+    return out
 
 
 def per_skill_success(
@@ -70,6 +149,7 @@ def per_skill_success(
 ) -> dict:
     env = gym.make(ENV_ID, **env_kwargs)
     rows: dict[str, dict] = defaultdict(lambda: {"n": 0, "oracle": 0, "policy": 0, "policy_return": 0.0})
+    failures: dict[str, list[dict]] = defaultdict(list)
     t0 = time.perf_counter()
     for i in range(max_seeds):
         seed = episode_seed("test", i)
@@ -81,9 +161,12 @@ def per_skill_success(
         row["n"] += 1
         row["oracle"] += ok_oracle
         if policy is not None:
-            _, ok, ret = run_skill(env, seed, policy)
+            trace: list = []
+            _, ok, ret = run_skill(env, seed, policy, trace)
             row["policy"] += ok
             row["policy_return"] += ret
+            if not ok:
+                failures[skill].append({"seed": seed, "text": text, "primitives": primitive_errors(trace)})
         if all(rows[s.value]["n"] >= n_per_skill for s in SKILLS):
             break
     env.close()
@@ -97,6 +180,8 @@ def per_skill_success(
             "oracle_success": r["oracle"] / n,
             "policy_success": r["policy"] / n if policy is not None else None,
             "policy_mean_return": r["policy_return"] / n if policy is not None else None,
+            "diagnosis": diagnosis(failures[s.value]) if policy is not None else None,
+            "failures": failures[s.value],
         }
     return {"skills": out, "seeds_used": i + 1, "wall_s": time.perf_counter() - t0}
 
@@ -175,6 +260,27 @@ def markdown(report: dict) -> str:
                 pol_rates.append(p)
         if pol_rates:
             lines += ["", f"Mean policy success over skills: {np.mean(pol_rates):.3f}"]
+            lines += [
+                "",
+                "Failed policy episodes against the oracle's action for the same state, per primitive k: median",
+                "commanded x/y error and the share of failures where each bin differs.",
+                "",
+                "| skill | failed | k | xy error (m) | at another valid object | x off | y off | z off | yaw off | close off |",
+                "|---|---|---|---|---|---|---|---|---|---|",
+            ]
+            for skill, r in report["success"]["skills"].items():
+                diag = r.get("diagnosis") or {}
+                for key in sorted(k for k in diag if k.startswith("primitive_")):
+                    d = diag[key]
+                    shares = " | ".join(f"{d[f'share_{n}_off']:.2f}" for n in ACTION_NAMES)
+                    other = (
+                        "-"
+                        if d["share_at_another_valid_object"] is None
+                        else f"{d['share_at_another_valid_object']:.2f}"
+                    )
+                    lines.append(
+                        f"| {skill} | {diag['failed']} | {key.split('_')[1]} | {d['xy_error_m_median']:.3f} | {other} | {shares} |"
+                    )
     if "throughput" in report:
         lines += [
             "",

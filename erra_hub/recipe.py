@@ -74,7 +74,12 @@ class TrainFineStage:
     bc_args: dict[str, Any] = field(
         default_factory=dict
     )  # lerobot-train flags for the BC warm start ({} = none)
-    ppo_args: dict[str, Any] = field(default_factory=dict)  # erra-train-fine flags ({} = no PPO)
+    # erra-dagger flags ({} = no DAgger): rounds on top of the BC policy (its --init and --dataset-root are
+    # the BC checkpoint and the recipe's rollouts unless given)
+    dagger_args: dict[str, Any] = field(default_factory=dict)
+    ppo_args: dict[str, Any] = field(
+        default_factory=dict
+    )  # erra-train-fine flags ({} = no PPO); --init: the last policy
 
 
 @dataclass
@@ -239,9 +244,10 @@ class RecipeRunner:
         return self.out / "train_coarse" / "checkpoints" / "last" / "pretrained_model"
 
     def fine_model(self) -> Path:
-        if self.r.train_fine.ppo_args:
-            return self.out / "train_fine" / "ppo" / "checkpoints" / "last" / "pretrained_model"
-        return self.out / "train_fine" / "bc" / "checkpoints" / "last" / "pretrained_model"
+        """The motor policy the recipe ships: the last of BC -> DAgger -> PPO that it runs."""
+        t = self.r.train_fine
+        phase = "ppo" if t.ppo_args else "dagger" if t.dagger_args else "bc"
+        return self.out / "train_fine" / phase / "checkpoints" / "last" / "pretrained_model"
 
     def eval_dir(self) -> Path:
         return self.out / "eval"
@@ -282,6 +288,8 @@ class RecipeRunner:
                 inputs["rollouts"] = self._ledger_sha256(self.rollouts_data())
             if "init" in t.ppo_args:
                 inputs["init"] = weights_sha256(t.ppo_args["init"])
+            if "init" in t.dagger_args:
+                inputs["dagger_init"] = weights_sha256(t.dagger_args["init"])
             return inputs
         models = {f"{k}_model": v for k, v in self.models_sha256().items()}
         if stage == "push" and self.r.push.datasets:
@@ -425,6 +433,27 @@ class RecipeRunner:
             ]
             self._run(cmd, self.out / "logs" / "train_fine_bc.log")
             (out / "bc.done").write_text(bc_key)
+        if t.dagger_args:
+            out = self.out / "train_fine" / "dagger"
+            args = dict(t.dagger_args)
+            args.setdefault("dataset_root", str(self.rollouts_data()))
+            args.setdefault("dataset_repo_id", self.r.generate.rollouts_repo_id)
+            if init is not None:
+                args.setdefault("init", str(init))
+            if "init" not in args:
+                raise ValueError("train_fine.dagger_args needs an init (or bc_args to train one)")
+            dagger_key = _key({"dagger_args": args, "init": weights_sha256(args["init"])})
+            if (
+                _read(out / "dagger.key") != dagger_key and out.exists()
+            ):  # other settings or start: start over
+                shutil.rmtree(out)
+            cmd = [_bin("erra-dagger"), f"--output-dir={out}", *_flags(args)]
+            if (out / "dagger_config.json").exists():
+                cmd.append("--resume=true")  # an interrupted run of these settings
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "dagger.key").write_text(dagger_key)
+            self._run(cmd, self.out / "logs" / "train_fine_dagger.log")
+            init = out / "checkpoints" / "last" / "pretrained_model"
         if t.ppo_args:
             out = self.out / "train_fine" / "ppo"
             cmd = [_bin("erra-train-fine"), f"--output-dir={out}", *_flags(t.ppo_args)]

@@ -1,6 +1,6 @@
 """The import contract between the rooms of ``erra_hub`` (read from the source: every import, lazy ones too).
 
-    core  <-  sim  <-  tasks  <-  envs  <-  viz  <-  datasets | rl | eval  <-  hub  <-  recipe | scripts
+    core  <-  sim  <-  tasks  <-  envs  <-  viz  <-  datasets | rl | eval  <-  hub | dagger  <-  recipe | scripts
     core  <-  policies  (a policy loads and runs without PyBullet)  <-  rl | eval | hub | lerobot_plugins
 
 Each room imports only the rooms listed for it below; ``datasets``, ``rl`` and ``eval`` are siblings that do
@@ -34,8 +34,21 @@ ALLOWED: dict[str, set[str]] = {
     "hub": {"core", "tasks", "envs", "policies"},
     "docs_results": {"eval"},
     "lerobot_plugins": {"envs", "policies"},
-    "recipe": {"datasets", "hub", "eval", "rl", "policies", "envs", "tasks"},
-    "scripts": {"datasets", "rl", "eval", "hub", "recipe", "viz", "policies", "envs", "tasks", "sim"},
+    "dagger": {"datasets", "rl", "policies", "envs", "tasks"},
+    "recipe": {"datasets", "hub", "eval", "rl", "policies", "envs", "tasks", "dagger"},
+    "scripts": {
+        "datasets",
+        "rl",
+        "eval",
+        "hub",
+        "recipe",
+        "viz",
+        "policies",
+        "envs",
+        "tasks",
+        "sim",
+        "dagger",
+    },
     "__init__": {"envs"},
 }
 

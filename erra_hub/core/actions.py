@@ -2,7 +2,10 @@
 
 An action is five integer bins ``(x, y, z, yaw, close)``. The arm first rises to the travel height
 (unless the target z level equals the current one, then it slides horizontally at that height),
-moves to (x, y), turns to yaw, descends to z, and finally closes (1) or opens (0) the gripper.
+moves to (x, y), turns to yaw, descends to z, and finally closes (1) or opens (0) the gripper. (x, y) is
+where the tool-centre point goes, except while the gripper holds the knife: a held tool is addressed by
+its working point, so (x, y) is where the blade's centre goes and the hand follows
+(``erra_hub.sim.world.World.hand_target``); z stays the hand's height.
 Pure numpy: no PyBullet, no torch.
 """
 

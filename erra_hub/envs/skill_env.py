@@ -28,7 +28,8 @@ class ErraSkillEnv(ErraEnvBase):
     action_language: Text)``.
 
     ## Action Space
-    ``MultiDiscrete((24, 33, 8, 8, 2))`` (x, y, z, yaw, close bins).
+    ``MultiDiscrete((24, 33, 8, 8, 2))`` (x, y, z, yaw, close bins); with the knife held, (x, y) place
+    the blade's centre (``erra_hub.core.actions``).
 
     ## Rewards
     Per primitive, ``0.5 / L * max(0, 1 - d / 0.25 m)`` where ``d`` is the distance between the

@@ -34,7 +34,6 @@ from lerobot.common.train_utils import (
     save_training_state,
     update_last_checkpoint,
 )
-from lerobot.configs import PreTrainedConfig
 from lerobot.utils.constants import (
     CHECKPOINTS_DIR,
     LAST_CHECKPOINT_LINK,
@@ -50,6 +49,7 @@ from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 from erra_hub.policies.erra_fine.processor_erra_fine import make_erra_fine_pre_post_processors
 from erra_hub.progress import Progress
+from erra_hub.rl.actor import check_fine_config, load_fine_config
 from erra_hub.rl.sb3_policy import ErraFineActorCriticPolicy
 from erra_hub.rl.vec_env import GroupedSubprocVecEnv
 from erra_hub.rl.vec_obs import VecErraFineObservation
@@ -240,11 +240,8 @@ class ErraFineCallback(BaseCallback):
 
 
 def _load_policy_config(path: str, device: str) -> ErraFineConfig:
-    cfg = PreTrainedConfig.from_pretrained(path)
-    if not isinstance(cfg, ErraFineConfig):
-        raise ValueError(f"{path} holds a {cfg.type!r} policy, not erra_fine")
-    cfg.device = device
-    return cfg
+    """The checked config of an erra_fine checkpoint (``erra_hub.rl.actor.load_fine_config``)."""
+    return load_fine_config(path, device)
 
 
 def _check_resume(saved: dict[str, Any], cfg: FinePPOConfig, ckpt: Path) -> None:
@@ -333,9 +330,10 @@ class FinePPORun:
             torch.nn.init.zeros_(policy.model.value_head.weight)
             torch.nn.init.zeros_(policy.model.value_head.bias)
             return policy
-        return ErraFinePolicy(
-            ErraFineConfig(device=cfg.device, use_tactile=cfg.use_tactile, **cfg.policy)
-        ).train()
+        pcfg = ErraFineConfig(device=cfg.device, use_tactile=cfg.use_tactile, **cfg.policy)
+        if cfg.env_id.endswith("ErraSkill-v0"):
+            check_fine_config(pcfg, "--policy")
+        return ErraFinePolicy(pcfg).train()
 
     @property
     def n_workers(self) -> int:

@@ -6,7 +6,7 @@ Several worlds in one process never interfere: every call passes its own ``physi
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pybullet as p
@@ -16,6 +16,7 @@ from erra_hub.sim.camera import CameraParams, DepthCamera
 from erra_hub.sim.objects import (
     CUTTABLE,
     HALF,
+    KNIFE,
     KNIFE_BLADE,
     KNIFE_BLADE_LINK,
     Drawer,
@@ -216,17 +217,56 @@ class World:
         return [k for k, o in self.objects.items() if o.role == HALF and o.parent == key]
 
     # -- acting ------------------------------------------------------------------------------------
+    def held_knife(self) -> str | None:
+        """The key of the knife between the fingers, or None."""
+        key = self.held_key()
+        return key if key is not None and self.objects[key].role == KNIFE else None
+
+    def blade_xy(self, knife: str) -> np.ndarray:
+        """(x, y) of the centre of a knife's blade, metres."""
+        return np.array(
+            p.getLinkState(self.objects[knife].body, KNIFE_BLADE_LINK, physicsClientId=self.client)[4][:2]
+        )
+
+    def action_point_xy(self) -> np.ndarray:
+        """Where an action's (x, y) is measured: the held knife's blade centre, else the TCP (see ``hand_target``)."""
+        knife = self.held_knife()
+        return self.blade_xy(knife) if knife is not None else self.robot.tcp_position()[:2].copy()
+
+    def hand_target(self, target: TargetPose) -> TargetPose:
+        """The TCP pose that brings the action point to ``target``'s (x, y).
+
+        A held knife is a tool: an action's (x, y) names where its blade's centre goes, and the hand
+        follows, offset by the grasp and turned with the hand to the target yaw (the arm turns by exactly
+        ``target.yaw_rad - yaw now``, ``PandaRobot.move_linear``). Without a knife it is the TCP itself.
+        """
+        knife = self.held_knife()
+        if knife is None:
+            return target
+        tcp, yaw_now = self.robot.tcp_position(), self.robot.tcp_pose().yaw_rad
+        offset = self.blade_xy(knife) - tcp[:2]
+        turn = target.yaw_rad - yaw_now
+        c, s = np.cos(turn), np.sin(turn)
+        rot = np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]])
+        return replace(target, x_m=float(target.x_m - rot[0]), y_m=float(target.y_m - rot[1]))
+
     def execute(self, action) -> PrimitiveResult:
-        """Executes one discrete action (validated; ``ValueError`` on bad input)."""
+        """Executes one discrete action (validated; ``ValueError`` on bad input).
+
+        With a knife held, (x, y) place the blade's centre (``hand_target``); ``PrimitiveResult.target`` is
+        the pose the action names either way.
+        """
         target = action_to_pose(action)
         result = PrimitiveResult(target)
+        hand = self.hand_target(target)
+        knife = self.held_knife()
 
         def on_waypoint() -> bool:
-            if self.held_key() is not None and self.objects[self.held_key()].role == "knife":
-                result.cut.extend(self._try_cut(self.held_key()))
+            if knife is not None:
+                result.cut.extend(self._try_cut(knife))
             return False
 
-        self.robot.execute(target, on_waypoint, hand_empty=lambda: self.tactile() == 0)
+        self.robot.execute(hand, on_waypoint, hand_empty=lambda: self.tactile() == 0)
         result.broken = self.check_physics()
         return result
 

@@ -15,7 +15,7 @@ import numpy as np
 from erra_hub.core.actions import TRAVEL_Z_INDEX, YAW_STEP_RAD, Z_LEVELS, pose_to_action
 from erra_hub.core.language import CUTTABLES, ROUND_CLASSES, Skill, Step, parse_step
 from erra_hub.core.language import KNIFE as KNIFE_NAME
-from erra_hub.sim.objects import CUTTABLE, HALF, HANDLE, KNIFE, KNIFE_BLADE_LINK, ROUND, TRASH
+from erra_hub.sim.objects import CUTTABLE, HALF, HANDLE, KNIFE, ROUND, TRASH
 from erra_hub.sim.world import PrimitiveResult, World
 from erra_hub.tasks.predicates import DRAWER, drawer_closed, drawer_open, held_and_lifted, is_cut, placed_in
 
@@ -177,9 +177,9 @@ def _hang_m(world: World, key: str) -> float:
 def _retreat(world: World, close: bool, yaw_rad: float | None = None) -> np.ndarray:
     """Rise straight up to the travel height where the hand is (the last primitive of every skill, and
     what a skill does when there is nothing to act on), gripper closed or open, yaw kept unless given."""
-    tcp = world.robot.tcp_position()
+    x, y = world.action_point_xy()  # a held knife's blade: the hand rises where it is (World.hand_target)
     yaw = world.robot.tcp_pose().yaw_rad if yaw_rad is None else yaw_rad
-    return pose_to_action(tcp[0], tcp[1], Z_LEVELS[-1], yaw, close)
+    return pose_to_action(x, y, Z_LEVELS[-1], yaw, close)
 
 
 def _grasp_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
@@ -285,15 +285,15 @@ def _with_z(action: np.ndarray, z_index: int) -> np.ndarray:
 
 
 def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
-    """Brings the held knife's blade centre above the target, across its long axis, then down."""
-    import pybullet as p
+    """Brings the held knife's blade centre onto the target, across its long axis, then down.
 
+    With the knife held an action's (x, y) name the blade centre (``World.hand_target``), so (x, y) are the
+    target's own bins; the yaw sets the blade across the object's long axis, and the hand's position
+    (the blade's grasp offset turned with the hand) only decides which yaw keeps it clearest of fixtures.
+    """
     tcp = world.robot.tcp_position()
     yaw_now = world.robot.tcp_pose().yaw_rad
-    blade_pos = np.array(
-        p.getLinkState(world.objects[knife].body, KNIFE_BLADE_LINK, physicsClientId=world.client)[4]
-    )
-    offset = blade_pos[:2] - tcp[:2]
+    offset = world.blade_xy(knife) - tcp[:2]
     knife_dir = world.yaw(knife)
     obj = world.objects[target]
     if obj.role == HALF:
@@ -304,21 +304,21 @@ def _cut_action(world: World, knife: str, target: str) -> np.ndarray:
         turns = [float(np.angle(np.exp(1j * (world.yaw(target) + np.pi / 2 - knife_dir) * 2)) / 2)]
     else:
         turns = [0.0] + [float(t) for t in np.arange(1, 8) * YAW_STEP_RAD - yaw_now]
+    blade_goal = world.position(target)[:2]
     best = None
     for turn in turns:
         yaw_bin = int(pose_to_action(0.5, 0.0, 0.0, yaw_now + turn, True)[3])
         actual_turn = yaw_bin * YAW_STEP_RAD - yaw_now  # the arm turns exactly this much (robot.move_linear)
         c, s_ = np.cos(actual_turn), np.sin(actual_turn)
         rot_offset = np.array([c * offset[0] - s_ * offset[1], s_ * offset[0] + c * offset[1]])
-        goal = world.position(target)[:2] - rot_offset
-        score = min(_hand_clearance(world, goal, yaw_bin * YAW_STEP_RAD), 0.08)
+        score = min(_hand_clearance(world, blade_goal - rot_offset, yaw_bin * YAW_STEP_RAD), 0.08)
         if best is None or score > best[0] + 1e-9:
-            best = (score, goal, yaw_bin)
-    _, goal, yaw_bin = best
+            best = (score, yaw_bin)
+    _, yaw_bin = best
     lo, _ = world.aabb(knife)
     blade_below_tcp = float(tcp[2] - lo[2])
     z = _level_at_least(0.006 + blade_below_tcp)
-    action = _with_z(pose_to_action(goal[0], goal[1], 0.0, 0.0, True), z)
+    action = _with_z(pose_to_action(blade_goal[0], blade_goal[1], 0.0, 0.0, True), z)
     action[3] = yaw_bin
     return action
 

@@ -234,6 +234,9 @@ class FakeCommands:
             self._model(f["output_dir"], cmd, f["dataset.root"], "erra_coarse")
         elif name == "lerobot-train":
             self._model(f["output_dir"], cmd, f["dataset.root"])
+        elif name == "erra-dagger":
+            self.dagger_flags = f
+            self._model(f["output-dir"], cmd, f["dataset_root"])
         elif name == "erra-push" and "policy-dir" in f:
             report = f.get("report")
             card = f"report weights: {json.loads(Path(report).read_text())['weights'] if report else None}"
@@ -379,3 +382,23 @@ def test_training_bars_are_echoed_at_most_every_interval(capsys):
     slow = _ProgressEcho("train_fine", every_s=3600.0)
     slow("Training:  35%|###5      | 845/2400 [11:22<23:22,  1.11step/s]\n")
     assert capsys.readouterr().out == ""
+
+
+def test_dagger_rounds_start_from_the_bc_policy_and_ship_their_last_policy(fake_recipe, tmp_path):
+    fake, make = fake_recipe
+    recipe = {**MICRO, "train_fine": {**MICRO["train_fine"], "dagger_args": {"rounds": 2}}}
+    runner = make(recipe)
+    runner.run()
+    bc = tmp_path / "out" / "train_fine" / "bc" / "checkpoints" / "last" / "pretrained_model"
+    assert fake.calls.index("lerobot-train") < fake.calls.index("erra-dagger")
+    assert fake.dagger_flags["init"] == str(bc) and fake.dagger_flags["rounds"] == "2"
+    assert fake.dagger_flags["dataset_root"] == str(runner.rollouts_data())
+    assert (
+        runner.fine_model()
+        == tmp_path / "out" / "train_fine" / "dagger" / "checkpoints" / "last" / "pretrained_model"
+    )
+    report = json.loads((tmp_path / "out" / "eval" / "report.json").read_text())
+    assert report["weights"]["fine_sha256"] == _fine_sha(runner)  # the DAgger policy is the one evaluated
+    fake.calls.clear()
+    make(recipe).run()
+    assert fake.calls == []  # nothing changed: DAgger is not rerun

@@ -24,6 +24,7 @@ from erra_hub.rl.vec_obs import DEPTH_OBS, TOKENS_OBS, VecErraFineObservation, n
 from erra_hub.rl.wrappers import SplitSeeds, decode_text, encode_text, make_skill_env
 
 TOY = f"erra_hub.rl.toy_env:{TOY_ENV_ID}"
+PPO_LEARN_STEPS = 1024  # env steps the learning test grants PPO
 TINY = dict(
     depth_size=[60, 80], conv_channels=[8, 16, 16], conv_kernels=[4, 4, 3], conv_strides=[2, 2, 1],
     depth_latent_dim=64, g_hidden_dim=32, hidden_dim=64,
@@ -278,3 +279,106 @@ def test_cli_help_shows_the_config_field_docs():
     )
     assert '--workers WORKERS Worker processes for "subproc"; the envs are split among them' in text
     assert "--envs ENVS parallel environments (the paper's 32) (default: 32)" in text
+
+
+def _joint_sb3(cfg: ErraFineConfig):
+    policy = ErraFinePolicy(cfg).eval()
+    venv = VecErraFineObservation(
+        DummyVecEnv([make_skill_env(TOY, rank=i, n_workers=3) for i in range(3)]), cfg
+    )
+    sb3 = ErraFineActorCriticPolicy(
+        venv.observation_space, venv.action_space, lambda _: 1e-4, network=policy.model
+    )
+    return policy, venv, sb3
+
+
+def test_ppo_optimises_the_joint_xy_map_the_heightmap_policy_deploys():
+    """encoder=heightmap (joint_xy): PPO's (x, y) is one categorical over the deployed map's cells."""
+    from erra_hub.rl.sb3_policy import JointXYMultiCategorical
+
+    cfg = ErraFineConfig(device="cpu", encoder="heightmap", **TINY)
+    policy, venv, sb3 = _joint_sb3(cfg)
+    assert isinstance(sb3.action_dist, JointXYMultiCategorical)
+    assert {id(p) for p in sb3.parameters()} == {id(p) for p in policy.parameters()}  # no weights of its own
+    obs = venv.reset()
+    torch.manual_seed(0)
+    with torch.no_grad():
+        obs_t, _ = sb3.obs_to_tensor(obs)
+        out = policy.model(obs_t[DEPTH_OBS], obs_t[TOKENS_OBS].long(), obs_t["tactile"])
+        dist = sb3.get_distribution(obs_t)
+        # the deterministic action is the deployed one: the argmax cell of the joint map
+        nx, ny = ACTION_NVEC[:2]
+        mode = dist.get_actions(deterministic=True)
+        cell = out.xy_logits.argmax(1)
+        np.testing.assert_array_equal(mode[:, 0], cell // ny)
+        np.testing.assert_array_equal(mode[:, 1], cell % ny)
+        rest = policy.model.split_logits(out.logits)[2:]
+        for i, lg in enumerate(rest):
+            np.testing.assert_array_equal(mode[:, 2 + i], lg.argmax(1))
+        # log_prob = log p(cell) under the joint map + the other coordinates' log-probs (not two marginals)
+        actions = dist.get_actions(deterministic=False)
+        want = torch.log_softmax(out.xy_logits, 1).gather(1, (actions[:, 0] * ny + actions[:, 1])[:, None])[
+            :, 0
+        ]
+        for i, lg in enumerate(rest):
+            want = want + torch.log_softmax(lg, 1).gather(1, actions[:, 2 + i : 3 + i])[:, 0]
+        torch.testing.assert_close(dist.log_prob(actions.float()), want, atol=1e-5, rtol=0)
+        marginal = sum(
+            torch.log_softmax(lg, 1).gather(1, actions[:, i : i + 1])[:, 0]
+            for i, lg in enumerate(policy.model.split_logits(out.logits))
+        )
+        assert not torch.allclose(dist.log_prob(actions.float()), marginal, atol=1e-3)
+        h = torch.distributions.Categorical(logits=out.xy_logits).entropy()
+        h = h + sum(torch.distributions.Categorical(logits=lg).entropy() for lg in rest)
+        torch.testing.assert_close(dist.entropy(), h, atol=1e-5, rtol=0)
+        # samples are valid bins of the env's MultiDiscrete space
+        assert all(venv.action_space.contains(a) for a in actions.numpy())
+    venv.close()
+
+
+def test_ppo_raises_the_mean_return_on_a_toy_skill(tmp_path):
+    """A real learning signal: PPO on one toy skill lifts the deployed policy's mean return."""
+
+    def mean_return(policy, n=32):
+        env, total = ToySkillEnv(steps=["Grasp the can"]), 0.0
+        for i in range(n):
+            obs, _ = env.reset(seed=episode_seed("test", i))
+            done = False
+            while not done:
+                a = policy.act(obs["depth"][None], [obs["action_language"]], obs["tactile"])[0]
+                obs, r, term, trunc, _ = env.step(a)
+                total, done = total + r, term or trunc
+        return total / n
+
+    torch.manual_seed(0)
+    cfg = ppo_config(
+        tmp_path, envs=8, total_steps=PPO_LEARN_STEPS, n_steps=16, batch_size=64, n_epochs=4, lr=1e-3,
+        env_kwargs={"steps": ["Grasp the can"]}, save_freq=10**9,
+    )  # fmt: skip
+    run = FinePPORun(cfg)
+    before = mean_return(run.policy.eval())
+    run.policy.train()
+    run.learn()
+    after = mean_return(run.policy.eval())
+    assert after > before + 0.05, (before, after)  # measured: 0.095 -> 0.200
+
+
+def test_a_policy_of_the_wrong_type_or_shape_is_refused_before_any_env_starts(tmp_path, monkeypatch):
+    from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
+
+    def no_env(*a, **k):
+        raise AssertionError("an env was built")
+
+    monkeypatch.setattr(gym, "make", no_env)
+    coarse = tmp_path / "coarse"
+    ErraCoarseConfig().save_pretrained(coarse)
+    small = tmp_path / "small"
+    ErraFinePolicy(ErraFineConfig(device="cpu", input_depth_shape=[120, 160], **TINY)).save_pretrained(small)
+    env = "erra_hub/ErraSkill-v0"
+    for kw, match in (
+        (dict(init=str(coarse), policy={}), "'erra_coarse' policy, not erra_fine"),
+        (dict(init=str(small), policy={}), "takes depth \\(120, 160\\)"),
+        (dict(policy=TINY | {"action_nvec": [24, 33, 8, 4, 2]}), "action heads"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            FinePPORun(ppo_config(tmp_path / "out", env_id=env, vec_env="subproc", **kw))

@@ -29,6 +29,26 @@ def test_held_knife_blade_cuts_the_object_into_two_halves(world):
     assert world.check_physics() is None
 
 
+def test_a_held_knife_is_a_tool_the_action_places_its_blade(world):
+    """With the knife held, an action's (x, y) is where the blade's centre goes (World.hand_target)."""
+    from erra_hub.core.actions import X_MIN, X_STEP, Y_MIN, Y_STEP, action_to_pose
+
+    world.add_object("knife", "knife", (0.45, -0.1), 0.0, 1.0, key="knife")
+    world.settle()
+    free = action_to_pose(np.array([10, 16, 7, 0, 1]))
+    assert world.hand_target(free) == free  # an empty hand: the TCP itself
+    ctx, _ = run_skill(world, "Grasp the knife")
+    assert world.held_knife() == "knife"
+    blade_to_hand = np.linalg.norm(world.blade_xy("knife") - world.robot.tcp_position()[:2])
+    assert blade_to_hand > 0.05  # the blade is well away from the fingers
+    for bins in ([14, 20, 7, 2, 1], [18, 12, 7, 6, 1]):  # two places, two yaws: the offset turns with the hand
+        world.execute(np.array(bins))
+        want = np.array([X_MIN + X_STEP * bins[0], Y_MIN + Y_STEP * bins[1]])
+        assert np.linalg.norm(world.blade_xy("knife") - want) < 0.02, bins  # measured 0.3-1.4 cm
+        assert np.linalg.norm(world.robot.tcp_position()[:2] - want) > 0.05  # the hand is not there
+        np.testing.assert_allclose(world.action_point_xy(), world.blade_xy("knife"))
+
+
 def test_knife_not_held_does_not_cut(world):
     """A blade that touches the apple, its plane through the apple, cuts nothing while no hand holds it."""
     import pybullet as p
