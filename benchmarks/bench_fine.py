@@ -1,7 +1,8 @@
 """Benchmark of the ``erra_fine`` policy on ``erra_hub/ErraSkill-v0`` (issue 5's acceptance numbers).
 
-    python benchmarks/bench_fine.py --policy outputs/erra_fine_ppo/checkpoints/last/pretrained_model \
-        --episodes-per-skill 20 --out outputs/bench_fine
+    python benchmarks/bench_fine.py --policy bc=outputs/fine_bc/checkpoints/last/pretrained_model \
+        --policy dagger=outputs/fine_dagger/checkpoints/last/pretrained_model --episodes-per-skill 50 \
+        --skip-throughput --out outputs/bench_fine
 
 1. Per-skill success on test seeds (odd, ``erra_hub.core.seeds``): every test seed's skill episode is run
    twice from the same start state, once by the scripted oracle (``info["oracle_action"]``) and
@@ -13,8 +14,11 @@
    ``continue_task`` as ``erra-train-fine`` sets it.
 3. ``act`` latency on CPU (batch 1, one thread): p50 / p90.
 
-Writes ``<out>/bench_fine.json`` and ``<out>/bench_fine.md``. Without ``--policy`` only the oracle
-column (and an untrained policy for throughput and latency) is measured.
+Writes ``<out>/bench_fine.json`` and ``<out>/bench_fine.md``. ``--policy NAME=CHECKPOINT`` may be repeated: every
+policy plays the same test seeds from the same start states, side by side with the oracle. Without it only
+the oracle column (and an untrained policy for throughput and latency) is measured. Each failed episode is
+kept with, per primitive, the policy's bins, the oracle's bins for that very state, the position error and
+the distance to the nearest object the skill may act on (the diagnosis table).
 """
 
 from __future__ import annotations
@@ -145,11 +149,17 @@ def diagnosis(failures: list[dict]) -> dict:
 
 
 def per_skill_success(
-    policy: ErraFinePolicy | None, n_per_skill: int, max_seeds: int, env_kwargs: dict
+    policies: dict[str, ErraFinePolicy], n_per_skill: int, max_seeds: int, env_kwargs: dict
 ) -> dict:
+    """Every test seed's skill episode by the oracle, then by each named policy from the same start state."""
+    from erra_hub.progress import Progress
+
     env = gym.make(ENV_ID, **env_kwargs)
-    rows: dict[str, dict] = defaultdict(lambda: {"n": 0, "oracle": 0, "policy": 0, "policy_return": 0.0})
-    failures: dict[str, list[dict]] = defaultdict(list)
+    rows: dict[str, dict] = defaultdict(lambda: {"n": 0, "oracle": 0})
+    per: dict[str, dict[str, dict]] = {
+        name: defaultdict(lambda: {"ok": 0, "ret": 0.0, "failures": []}) for name in policies
+    }
+    bar = Progress(n_per_skill * len(SKILLS), "bench_fine skills", unit="ep")
     t0 = time.perf_counter()
     for i in range(max_seeds):
         seed = episode_seed("test", i)
@@ -160,15 +170,18 @@ def per_skill_success(
             continue
         row["n"] += 1
         row["oracle"] += ok_oracle
-        if policy is not None:
+        for name, policy in policies.items():
             trace: list = []
             _, ok, ret = run_skill(env, seed, policy, trace)
-            row["policy"] += ok
-            row["policy_return"] += ret
+            r = per[name][skill]
+            r["ok"] += ok
+            r["ret"] += ret
             if not ok:
-                failures[skill].append({"seed": seed, "text": text, "primitives": primitive_errors(trace)})
+                r["failures"].append({"seed": seed, "text": text, "primitives": primitive_errors(trace)})
+        bar.update(1)
         if all(rows[s.value]["n"] >= n_per_skill for s in SKILLS):
             break
+    bar.close()
     env.close()
     out = {}
     for s in SKILLS:
@@ -178,10 +191,15 @@ def per_skill_success(
             "template": TEMPLATES[s],
             "n": r["n"],
             "oracle_success": r["oracle"] / n,
-            "policy_success": r["policy"] / n if policy is not None else None,
-            "policy_mean_return": r["policy_return"] / n if policy is not None else None,
-            "diagnosis": diagnosis(failures[s.value]) if policy is not None else None,
-            "failures": failures[s.value],
+            "policies": {
+                name: {
+                    "success": per[name][s.value]["ok"] / n,
+                    "mean_return": per[name][s.value]["ret"] / n,
+                    "diagnosis": diagnosis(per[name][s.value]["failures"]),
+                    "failures": per[name][s.value]["failures"],
+                }
+                for name in policies
+            },
         }
     return {"skills": out, "seeds_used": i + 1, "wall_s": time.perf_counter() - t0}
 
@@ -245,34 +263,48 @@ def act_latency(policy: ErraFinePolicy, n: int = 200) -> dict:
 
 
 def markdown(report: dict) -> str:
-    lines = ["# erra_fine on ErraSkill-v0 (test seeds)", ""]
+    lines = ["# erra_fine on ErraSkill-v0 (test seeds)", "", f"Command: `{report['command']}`", ""]
     if "success" in report:
-        lines += ["| skill | template | n | oracle | policy | policy / oracle |", "|---|---|---|---|---|---|"]
-        pol_rates = []
-        for skill, r in report["success"]["skills"].items():
-            p = r["policy_success"]
-            ratio = "-" if p is None or r["oracle_success"] == 0 else f"{p / r['oracle_success']:.2f}"
-            pol = "-" if p is None else f"{p:.2f}"
+        skills = report["success"]["skills"]
+        names = list(report.get("policies", {}))
+        head = " | ".join(f"{n} | {n} / oracle" for n in names)
+        lines += [
+            f"| skill | template | n | oracle | {head} |",
+            "|---|---|---|---|" + "---|---|" * len(names),
+        ]
+        for skill, r in skills.items():
+            cells = []
+            for n in names:
+                p, o = r["policies"][n]["success"], r["oracle_success"]
+                cells.append(f"{p:.2f} | {p / o:.2f}" if o else f"{p:.2f} | -")
             lines.append(
-                f"| {skill} | {r['template']} | {r['n']} | {r['oracle_success']:.2f} | {pol} | {ratio} |"
+                f"| {skill} | {r['template']} | {r['n']} | {r['oracle_success']:.2f} | {' | '.join(cells)} |"
             )
-            if p is not None:
-                pol_rates.append(p)
-        if pol_rates:
-            lines += ["", f"Mean policy success over skills: {np.mean(pol_rates):.3f}"]
+        for n in names:
+            rates = [r["policies"][n]["success"] for r in skills.values()]
+            ratios = [
+                r["policies"][n]["success"] / r["oracle_success"]
+                for r in skills.values()
+                if r["oracle_success"]
+            ]
             lines += [
                 "",
-                "Failed policy episodes against the oracle's action for the same state, per primitive k: median",
-                "commanded x/y error and the share of failures where each bin differs.",
+                f"{n}: mean success over skills {np.mean(rates):.3f}; lowest skill / oracle {min(ratios):.2f}",
+            ]
+        for n in names:
+            lines += [
+                "",
+                f"{n}: failed episodes against the oracle's action for the same state, per primitive k: median",
+                "commanded x/y error, the share that went to another valid object, and the share where each bin differs.",
                 "",
                 "| skill | failed | k | xy error (m) | at another valid object | x off | y off | z off | yaw off | close off |",
                 "|---|---|---|---|---|---|---|---|---|---|",
             ]
-            for skill, r in report["success"]["skills"].items():
-                diag = r.get("diagnosis") or {}
+            for skill, r in skills.items():
+                diag = r["policies"][n]["diagnosis"]
                 for key in sorted(k for k in diag if k.startswith("primitive_")):
                     d = diag[key]
-                    shares = " | ".join(f"{d[f'share_{n}_off']:.2f}" for n in ACTION_NAMES)
+                    shares = " | ".join(f"{d[f'share_{a}_off']:.2f}" for a in ACTION_NAMES)
                     other = (
                         "-"
                         if d["share_at_another_valid_object"] is None
@@ -301,9 +333,22 @@ def markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _named_policy(text: str) -> tuple[str, str]:
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"expected NAME=CHECKPOINT, got {text!r}")
+    return name, path
+
+
 def main(argv: list[str] | None = None) -> int:
+    import shlex
+    import sys
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--policy", default=None, help="erra_fine checkpoint (pretrained_model dir or repo id)")
+    ap.add_argument(
+        "--policy", type=_named_policy, action="append", default=[],
+        help="NAME=CHECKPOINT (pretrained_model dir or repo id); repeat to compare policies on the same seeds",
+    )  # fmt: skip
     ap.add_argument("--episodes-per-skill", type=int, default=20)
     ap.add_argument("--max-seeds", type=int, default=2000)
     ap.add_argument("--throughput-steps", type=int, default=640, help="env steps per measurement")
@@ -316,21 +361,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="outputs/bench_fine")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    policy = load_policy(args.policy)
-    report: dict = {"policy": args.policy}
-    report["latency"] = act_latency(policy)
+    policies = {name: load_policy(path) for name, path in args.policy}
+    first = next(iter(policies.values()), None) or load_policy(None)
+    report: dict = {
+        "command": shlex.join(
+            ["python", "benchmarks/bench_fine.py", *(sys.argv[1:] if argv is None else argv)]
+        ),
+        "policies": dict(args.policy),
+    }
+    report["latency"] = act_latency(first)
     if not args.skip_throughput:
         runs, speedup = [], {}
         kwargs = {**args.env_kwargs, "continue_task": True}  # as erra-train-fine
         for envs in (args.throughput_envs, None):  # n envs in 1 and 2 processes; one env per process
-            pair = [throughput(policy, w, envs or w, args.throughput_steps, kwargs) for w in (1, 2)]
+            pair = [throughput(first, w, envs or w, args.throughput_steps, kwargs) for w in (1, 2)]
             label = f"{envs} envs" if envs else "1 env per process"
             speedup[label] = pair[1]["env_steps_per_s"] / pair[0]["env_steps_per_s"]
             runs += pair
         report["throughput"] = {"runs": runs, "speedup": speedup}
     if not args.skip_success:
         report["success"] = per_skill_success(
-            policy if args.policy else None, args.episodes_per_skill, args.max_seeds, args.env_kwargs
+            policies, args.episodes_per_skill, args.max_seeds, args.env_kwargs
         )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

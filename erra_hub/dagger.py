@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from erra_hub.commands import cli_flags, console_script
 from erra_hub.datasets.relabel import (
     RelabelPart,
     aggregate_training_set,
@@ -310,7 +311,7 @@ class DaggerRun:
             if step >= cfg.train_steps:
                 return last
             cmd = [
-                _bin("lerobot-train"),
+                console_script("lerobot-train"),
                 PLUGIN_FLAG,
                 f"--config_path={last / 'train_config.json'}",
                 "--resume=true",
@@ -333,7 +334,7 @@ class DaggerRun:
                 "seed": cfg.seed + r,
                 **cfg.train_args,
             }
-            cmd = [_bin("lerobot-train"), PLUGIN_FLAG, *(_flag(k, v) for k, v in flags.items())]
+            cmd = [console_script("lerobot-train"), PLUGIN_FLAG, *cli_flags(flags)]
         _run(cmd, self.out / "logs" / f"round_{r:02d}_train.log")
         if not last.is_dir():
             raise RuntimeError(f"lerobot-train wrote no checkpoint at {last}")
@@ -397,19 +398,6 @@ class DaggerRun:
         summary = {"config": self.cfg.to_dict(), "rounds": results}
         (self.out / "dagger.json").write_text(json.dumps(summary, indent=1))
         return DaggerResult(results, link / "pretrained_model")
-
-
-def _flag(key: str, value: Any) -> str:
-    if isinstance(value, bool):
-        value = str(value).lower()
-    elif isinstance(value, (dict, list)):
-        value = json.dumps(value)
-    return f"--{key}={value}"
-
-
-def _bin(name: str) -> str:
-    cand = Path(sys.executable).parent / name
-    return str(cand) if cand.exists() else name
 
 
 def _run(cmd: list[str], log: Path) -> None:

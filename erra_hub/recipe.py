@@ -22,7 +22,6 @@ import re
 import shlex
 import shutil
 import subprocess
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
@@ -31,6 +30,7 @@ from typing import Any, get_type_hints
 
 import yaml
 
+from erra_hub.commands import cli_flags, console_script
 from erra_hub.digests import file_sha256, weights_sha256
 
 STAGES = ("generate", "train_coarse", "train_fine", "push", "evaluate", "report")
@@ -176,17 +176,6 @@ def _check_targets(recipe: Recipe) -> None:
             raise ValueError(f"target {key!r} names no evaluate.extra run; extra runs: {names}")
 
 
-def _flags(args: dict[str, Any]) -> list[str]:
-    out = []
-    for k, v in args.items():
-        if isinstance(v, bool):
-            v = str(v).lower()
-        elif isinstance(v, (dict, list)):
-            v = json.dumps(v)
-        out.append(f"--{k}={v}")
-    return out
-
-
 def _key(obj: Any) -> str:
     return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()
 
@@ -216,11 +205,6 @@ class _ProgressEcho:
         elif _BAR.search(text) and time.monotonic() - self.last >= self.every_s:
             self.last = time.monotonic()
             print(f"    {self.name}: [progress] {text}", flush=True)
-
-
-def _bin(name: str) -> str:
-    cand = Path(sys.executable).parent / name
-    return str(cand) if cand.exists() else name
 
 
 class RecipeRunner:
@@ -384,7 +368,7 @@ class RecipeRunner:
         g = self.r.generate
         # One simulation writes both datasets: <data>/erra-coarse-pairs and <data>/erra-rollouts.
         cmd = [
-            _bin("erra-generate"),
+            console_script("erra-generate"),
             "--dataset=both",
             f"--episodes_per_task={g.episodes_per_task}",
             f"--tasks={g.tasks}",
@@ -401,11 +385,11 @@ class RecipeRunner:
         self._require(self.coarse_data(), "generate")
         out = self.out / "train_coarse"
         cmd = [
-            _bin("erra-train-coarse"),
+            console_script("erra-train-coarse"),
             f"--dataset.repo_id={self.r.generate.coarse_repo_id}",
             f"--dataset.root={self.coarse_data()}",
             f"--output_dir={out}",
-            *_flags(self.r.train_coarse.args),
+            *cli_flags(self.r.train_coarse.args),
         ]
         if out.exists():  # an interrupted training run: lerobot-train refuses an existing dir, start over
             shutil.rmtree(out)
@@ -423,13 +407,13 @@ class RecipeRunner:
             if out.exists():  # an interrupted BC run, or one with other settings or data: start it over
                 shutil.rmtree(out)
             cmd = [
-                _bin("lerobot-train"),
+                console_script("lerobot-train"),
                 "--policy.discover_packages_path=erra_hub.policies",
                 "--policy.type=erra_fine",
                 f"--dataset.repo_id={self.r.generate.rollouts_repo_id}",
                 f"--dataset.root={self.rollouts_data()}",
                 f"--output_dir={out}",
-                *_flags(t.bc_args),  # depth in mm, as stored: the policy's preprocessor converts it
+                *cli_flags(t.bc_args),  # depth in mm, as stored: the policy's preprocessor converts it
             ]
             self._run(cmd, self.out / "logs" / "train_fine_bc.log")
             (out / "bc.done").write_text(bc_key)
@@ -447,7 +431,7 @@ class RecipeRunner:
                 _read(out / "dagger.key") != dagger_key and out.exists()
             ):  # other settings or start: start over
                 shutil.rmtree(out)
-            cmd = [_bin("erra-dagger"), f"--output-dir={out}", *_flags(args)]
+            cmd = [console_script("erra-dagger"), f"--output-dir={out}", *cli_flags(args)]
             if (out / "dagger_config.json").exists():
                 cmd.append("--resume=true")  # an interrupted run of these settings
             out.mkdir(parents=True, exist_ok=True)
@@ -456,7 +440,7 @@ class RecipeRunner:
             init = out / "checkpoints" / "last" / "pretrained_model"
         if t.ppo_args:
             out = self.out / "train_fine" / "ppo"
-            cmd = [_bin("erra-train-fine"), f"--output-dir={out}", *_flags(t.ppo_args)]
+            cmd = [console_script("erra-train-fine"), f"--output-dir={out}", *cli_flags(t.ppo_args)]
             if init is not None and "init" not in t.ppo_args:
                 cmd.append(f"--init={init}")
             init_dir = t.ppo_args.get("init", init)
@@ -478,7 +462,7 @@ class RecipeRunner:
         rep = [f"--report={report}"] if report is not None else []
         cmds = [
             [
-                _bin("erra-push"),
+                console_script("erra-push"),
                 f"--policy-dir={model}",
                 f"--repo-id={repo}",
                 f"--dataset-id={dataset}",
@@ -493,7 +477,7 @@ class RecipeRunner:
         ]
         if p.datasets if datasets is None else datasets:
             cmds += [
-                [_bin("erra-push"), f"--dataset-dir={root}", f"--repo-id={repo}", *hub]
+                [console_script("erra-push"), f"--dataset-dir={root}", f"--repo-id={repo}", *hub]
                 for root, repo in (
                     (self.coarse_data(), self.r.generate.coarse_repo_id),
                     (self.rollouts_data(), self.r.generate.rollouts_repo_id),
@@ -515,7 +499,7 @@ class RecipeRunner:
         # Evaluate the published models by repo id, exactly as a user loads them.
         coarse, fine = self.r.push.coarse_repo_id, self.r.push.fine_repo_id
         base = [
-            _bin("erra-eval"),
+            console_script("erra-eval"),
             f"--coarse={coarse}",
             f"--fine={fine}",
             f"--tasks={e.tasks}",
@@ -541,7 +525,7 @@ class RecipeRunner:
             switches = [f"--{k}" for k, v in extra.items() if v is True]
             extra = {k: v for k, v in extra.items() if not isinstance(v, bool)}
             self._run(
-                [*base, *_flags(extra), *switches, f"--out={self.eval_dir() / name}"],
+                [*base, *cli_flags(extra), *switches, f"--out={self.eval_dir() / name}"],
                 self.out / "logs" / f"evaluate_{name}.log",
                 env={"HF_HUB_OFFLINE": "1"},
             )

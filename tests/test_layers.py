@@ -4,8 +4,8 @@
     core  <-  policies  (a policy loads and runs without PyBullet)  <-  rl | eval | hub | lerobot_plugins
 
 Each room imports only the rooms listed for it below; ``datasets``, ``rl`` and ``eval`` are siblings that do
-not import each other; ``rl`` and ``eval`` are where policies meet environments. ``progress`` and
-``digests`` are pure-Python utilities beside ``core`` that every room may use.
+not import each other; ``rl`` and ``eval`` are where policies meet environments. ``progress``,
+``digests`` and ``commands`` are pure-Python utilities beside ``core`` that every room may use.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "erra_hub"
-FLOOR = {"core", "progress", "digests"}
+FLOOR = {"core", "progress", "digests", "commands"}
 # ``import erra_hub`` (the package root, which registers the envs) counts as importing ``envs``.
 ROOT = "__init__"
 
@@ -23,6 +23,7 @@ ALLOWED: dict[str, set[str]] = {
     "core": set(),
     "progress": set(),
     "digests": set(),
+    "commands": set(),
     "sim": {"core"},
     "tasks": {"core", "sim"},
     "envs": {"core", "sim", "tasks"},

@@ -41,7 +41,10 @@ def test_a_held_knife_is_a_tool_the_action_places_its_blade(world):
     assert world.held_knife() == "knife"
     blade_to_hand = np.linalg.norm(world.blade_xy("knife") - world.robot.tcp_position()[:2])
     assert blade_to_hand > 0.05  # the blade is well away from the fingers
-    for bins in ([14, 20, 7, 2, 1], [18, 12, 7, 6, 1]):  # two places, two yaws: the offset turns with the hand
+    for bins in (
+        [14, 20, 7, 2, 1],
+        [18, 12, 7, 6, 1],
+    ):  # two places, two yaws: the offset turns with the hand
         world.execute(np.array(bins))
         want = np.array([X_MIN + X_STEP * bins[0], Y_MIN + Y_STEP * bins[1]])
         assert np.linalg.norm(world.blade_xy("knife") - want) < 0.02, bins  # measured 0.3-1.4 cm
