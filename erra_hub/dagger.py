@@ -238,6 +238,7 @@ class DaggerRun:
     def collect(self, r: int) -> list[dict]:
         """Plays round ``r``'s parts with policy ``r - 1`` (committed parts are skipped)."""
         import multiprocessing as mp
+        from queue import Empty
 
         rdir = _round_dir(self.out, r)
         parts_dir = rdir / "parts"
@@ -266,10 +267,8 @@ class DaggerRun:
                 while finished < len(procs):
                     try:
                         kind, msg = queue.get(timeout=5.0)
-                    except Exception:  # queue.Empty: check for a worker that died without a word
-                        if any(p.exitcode not in (None, 0) for p in procs) and all(
-                            p.exitcode is not None for p in procs
-                        ):
+                    except Empty:  # every worker gone without a last word (killed): stop waiting
+                        if all(p.exitcode is not None for p in procs):
                             break
                         continue
                     if kind == "episode":
