@@ -144,3 +144,27 @@ def test_cli_reports_bad_input_with_exit_code_2(tmp_path, capsys, rollouts):
         "--episodes-per-round EPISODES_PER_ROUND, --episodes_per_round EPISODES_PER_ROUND skill episodes"
         in text
     )
+
+
+def test_a_training_killed_after_a_checkpoint_resumes_from_it(tmp_path, init, rollouts):
+    """The round's lerobot-train resumes from its last checkpoint (not from scratch, not repeated)."""
+    out = tmp_path / "run"
+    cfg = config(out, init, rollouts, train_steps=4, train_args={"save_freq": 2})
+    run_dagger(cfg)
+    ckpts = out / "rounds" / "round_01" / "train" / "checkpoints"
+    assert sorted(p.name for p in ckpts.iterdir()) == ["000002", "000004", "last"]
+    # what a kill between the two checkpoints leaves: step 2 as the last checkpoint, the round not done
+    import shutil
+
+    shutil.rmtree(ckpts / "000004")
+    (ckpts / "last").unlink()
+    (ckpts / "last").symlink_to("000002")
+    (out / "rounds" / "round_01" / "done.json").unlink()
+    parts = {p: p.stat().st_mtime_ns for p in (out / "rounds" / "round_01" / "parts").glob("*/part.json")}
+    run_dagger(config(out, init, rollouts, train_steps=4, train_args={"save_freq": 2}, resume=True))
+    assert (ckpts / "last").resolve().name == "000004"
+    state = json.loads((ckpts / "last" / "training_state" / "training_step.json").read_text())
+    assert state["step"] == 4
+    log = (out / "logs" / "round_01_train.log").read_text()
+    assert "--resume=true" in log and "--config_path=" in log
+    assert {p: p.stat().st_mtime_ns for p in parts} == parts  # the collected frames were not replayed

@@ -10,7 +10,8 @@ differs, per frame:
 
 - ``action`` / ``target_pose``: the expert's label, not the executed action (that one is in the part's
   ledger, ``part.json``, with the label, per primitive);
-- ``next.reward``, ``next.done``, ``next.success``: of the executed transition;
+- ``next.done``, ``next.success``: of the executed transition, and ``next.reward`` as in the oracle rollouts
+  (1.0 on the last primitive of a skill that succeeded; the env's shaped reward is in the ledger);
 - ``episode_success``: whether the *skill* succeeded (one LeRobot episode = one skill episode here,
   one task episode in the oracle rollouts).
 
@@ -132,8 +133,17 @@ def play_skill_episode(env, actor: Actor, obs: dict, info: dict, rng: np.random.
         next_obs, reward, term, trunc, next_info = env.step(executed)
         done = bool(term or trunc)
         success = bool(next_info["is_success"])
-        frames.append(_frame(episode, obs, label, k, float(reward), done, success))
-        prims.append({"policy": policy.tolist(), "label": label.tolist(), "expert_executed": expert})
+        # next.reward as in the oracle rollouts: 1.0 on the last primitive of a skill that succeeded (the
+        # env's shaped reward, which scores the executed action against the label, stays in the ledger)
+        frames.append(_frame(episode, obs, label, k, float(success), done, success))
+        prims.append(
+            {
+                "policy": policy.tolist(),
+                "label": label.tolist(),
+                "expert_executed": expert,
+                "env_reward": float(reward),
+            }
+        )
         obs, info, k = next_obs, next_info, k + 1
     text = frames[0][ACTION_LANGUAGE_KEY]
     for frame in frames:  # one LeRobot episode = one skill episode

@@ -259,9 +259,9 @@ class World:
         target = action_to_pose(action)
         result = PrimitiveResult(target)
         hand = self.hand_target(target)
-        knife = self.held_knife()
 
         def on_waypoint() -> bool:
+            knife = self.held_knife()  # per waypoint: a knife that slips out stops cutting
             if knife is not None:
                 result.cut.extend(self._try_cut(knife))
             return False

@@ -70,6 +70,9 @@ def test_frames_carry_the_expert_label_of_the_visited_state(tmp_path):
         np.testing.assert_array_equal(frame["action"].numpy(), labels[i])  # the expert's, not the actor's
         assert frame["observation.images.depth"].shape == (1, 240, 320)
         assert frame["split"] == "train" and frame["task_id"] == TASK
+        assert (
+            float(frame["next.reward"]) == 0.0
+        )  # as in the oracle rollouts: 1.0 only where a skill succeeded
     assert bool(ds[ds.num_frames - 1]["next.done"]) and not bool(ds[ds.num_frames - 1]["episode_success"])
 
 
