@@ -1,4 +1,5 @@
-"""Running the project's console scripts from Python (recipes, DAgger): where they are, and their flags.
+"""Running the project's console scripts from Python (recipes, DAgger): where they are, their flags, a
+logged run that echoes progress, and which options differ from a run's saved ones (resume checks).
 
 Pure Python, beside ``core`` on the floor: every room may use it.
 """
@@ -6,9 +7,17 @@ Pure Python, beside ``core`` on the floor: every room may use it.
 from __future__ import annotations
 
 import json
+import os
+import re
+import shlex
+import subprocess
 import sys
+import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
+
+_BAR = re.compile(r"\d+/\d+ \[[^\]]*(<|,)")  # a tqdm bar: "845/2400 [11:22<23:22, 1.11step/s]"
 
 
 def console_script(name: str) -> str:
@@ -28,3 +37,70 @@ def cli_flags(args: dict[str, Any]) -> list[str]:
             v = json.dumps(v)
         out.append(f"--{k}={v}")
     return out
+
+
+def changed_options(
+    saved: dict[str, Any], now: dict[str, Any], mutable: Iterable[str] = (), label: str = "saved"
+) -> list[str]:
+    """``"key: <label> <saved> vs now <now>"`` for every option (outside ``mutable``) that differs."""
+    mutable = set(mutable)
+    return [
+        f"{k}: {label} {saved.get(k)!r} vs now {now.get(k)!r}"
+        for k in sorted(set(saved) | set(now))
+        if k not in mutable and saved.get(k) != now.get(k)
+    ]
+
+
+class ProgressEcho:
+    """Echoes a command's progress to our own output, so that ``make quickstart > log`` shows it.
+
+    The command's ``[progress]`` lines (rate, ETA; ``erra_hub.progress`` already spaces them out) and, at most
+    every ``every_s`` seconds, the last tqdm bar of a LeRobot training, prefixed with ``name``.
+    Everything still goes to the command's log file in full.
+    """
+
+    def __init__(self, name: str, every_s: float = 30.0):
+        self.name, self.every_s, self.last = name, every_s, time.monotonic()
+
+    def __call__(self, line: str) -> None:
+        text = line.strip()
+        if text.startswith("[progress]"):
+            print(f"    {self.name}: {text}", flush=True)
+        elif _BAR.search(text) and time.monotonic() - self.last >= self.every_s:
+            self.last = time.monotonic()
+            print(f"    {self.name}: [progress] {text}", flush=True)
+
+
+def run_logged(cmd: list[str], log: Path, env: dict | None = None) -> None:
+    """Runs ``cmd`` with its whole output appended to ``log`` and its progress echoed (``ProgressEcho``).
+
+    Raises:
+        RuntimeError: a non-zero exit, with the command and the tail of its log.
+    """
+    log.parent.mkdir(parents=True, exist_ok=True)
+    print(f"  $ {shlex.join(cmd)}", flush=True)
+    with log.open("a") as f:
+        f.write(f"$ {shlex.join(cmd)}\n")
+        f.flush()
+        # One BLAS/OpenMP thread per process unless the user says otherwise: small models on a busy
+        # machine run many times slower when OpenMP threads spin against other processes.
+        threads = {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+        proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,  # universal newlines: a progress bar's \r updates arrive as lines
+            errors="replace",
+            env={**os.environ, **threads, **(env or {})},
+        )
+        echo = ProgressEcho(log.stem)
+        for line in proc.stdout:
+            f.write(line)
+            echo(line)
+        f.flush()
+        proc.wait()
+    if proc.returncode != 0:
+        tail = "\n".join(log.read_text().splitlines()[-25:])
+        raise RuntimeError(
+            f"command failed (exit {proc.returncode}): {shlex.join(cmd)}\n--- {log} (tail) ---\n{tail}"
+        )

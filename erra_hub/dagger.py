@@ -34,10 +34,7 @@ import dataclasses
 import json
 import logging
 import os
-import shlex
 import shutil
-import subprocess
-import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -46,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from erra_hub.commands import cli_flags, console_script
+from erra_hub.commands import changed_options, cli_flags, console_script, run_logged
 from erra_hub.datasets.relabel import (
     RelabelPart,
     aggregate_training_set,
@@ -197,12 +194,7 @@ class DaggerRun:
         if self.cfg.resume:
             if not path.is_file():
                 raise ValueError(f"--resume: no DAgger run at {self.out} (no {CONFIG_NAME})")
-            saved, now = json.loads(path.read_text()), self.cfg.to_dict()
-            diffs = [
-                f"{k}: run {saved.get(k)!r} vs now {now.get(k)!r}"
-                for k in sorted(set(saved) | set(now))
-                if k not in RESUME_MUTABLE and saved.get(k) != now.get(k)
-            ]
+            diffs = changed_options(json.loads(path.read_text()), self.cfg.to_dict(), RESUME_MUTABLE, "run")
             if diffs:
                 raise ValueError(
                     f"cannot resume {self.out}: it was started with other options ({', '.join(diffs)})"
@@ -334,7 +326,7 @@ class DaggerRun:
                 **cfg.train_args,
             }
             cmd = [console_script("lerobot-train"), PLUGIN_FLAG, *cli_flags(flags)]
-        _run(cmd, self.out / "logs" / f"round_{r:02d}_train.log")
+        run_logged(cmd, self.out / "logs" / f"round_{r:02d}_train.log")
         if not last.is_dir():
             raise RuntimeError(f"lerobot-train wrote no checkpoint at {last}")
         return last
@@ -397,29 +389,6 @@ class DaggerRun:
         summary = {"config": self.cfg.to_dict(), "rounds": results}
         (self.out / "dagger.json").write_text(json.dumps(summary, indent=1))
         return DaggerResult(results, link / "pretrained_model")
-
-
-def _run(cmd: list[str], log: Path) -> None:
-    """Runs ``cmd`` with its output streamed to ``log`` and to stdout (lerobot-train's progress included)."""
-    log.parent.mkdir(parents=True, exist_ok=True)
-    print(f"  $ {shlex.join(cmd)}", flush=True)
-    with log.open("a") as f:
-        f.write(f"$ {shlex.join(cmd)}\n")
-        f.flush()
-        env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-        proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace", env=env
-        )
-        for line in proc.stdout:
-            f.write(line)
-            f.flush()
-            sys.stdout.write(line)
-        proc.wait()
-    if proc.returncode != 0:
-        tail = "\n".join(log.read_text().splitlines()[-20:])
-        raise RuntimeError(
-            f"command failed (exit {proc.returncode}): {shlex.join(cmd)}\n--- {log} ---\n{tail}"
-        )
 
 
 def run_dagger(cfg: DaggerConfig) -> DaggerResult:

@@ -17,11 +17,7 @@ from __future__ import annotations
 import filecmp
 import hashlib
 import json
-import os
-import re
-import shlex
 import shutil
-import subprocess
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
@@ -30,7 +26,7 @@ from typing import Any, get_type_hints
 
 import yaml
 
-from erra_hub.commands import cli_flags, console_script
+from erra_hub.commands import cli_flags, console_script, run_logged
 from erra_hub.digests import file_sha256, weights_sha256
 
 STAGES = ("generate", "train_coarse", "train_fine", "push", "evaluate", "report")
@@ -184,29 +180,6 @@ def _read(path: Path) -> str | None:
     return path.read_text() if path.exists() else None
 
 
-_BAR = re.compile(r"\d+/\d+ \[[^\]]*(<|,)")  # a tqdm bar: "845/2400 [11:22<23:22, 1.11step/s]"
-
-
-class _ProgressEcho:
-    """Echoes a stage's progress to erra-run's own output, so that ``make quickstart > log`` shows it.
-
-    The stage's ``[progress]`` lines (rate, ETA; ``erra_hub.progress`` already spaces them out) and, at most
-    every ``every_s`` seconds, the last tqdm bar of a LeRobot training, prefixed with the stage's log name.
-    Everything still goes to the stage's log file in full.
-    """
-
-    def __init__(self, name: str, every_s: float = 30.0):
-        self.name, self.every_s, self.last = name, every_s, time.monotonic()
-
-    def __call__(self, line: str) -> None:
-        text = line.strip()
-        if text.startswith("[progress]"):
-            print(f"    {self.name}: {text}", flush=True)
-        elif _BAR.search(text) and time.monotonic() - self.last >= self.every_s:
-            self.last = time.monotonic()
-            print(f"    {self.name}: [progress] {text}", flush=True)
-
-
 class RecipeRunner:
     def __init__(self, recipe: Recipe, out: Path | None = None):
         self.r = recipe
@@ -335,33 +308,7 @@ class RecipeRunner:
         )
 
     def _run(self, cmd: list[str], log: Path, env: dict | None = None) -> None:
-        log.parent.mkdir(parents=True, exist_ok=True)
-        print(f"  $ {shlex.join(cmd)}", flush=True)
-        with log.open("a") as f:
-            f.write(f"$ {shlex.join(cmd)}\n")
-            f.flush()
-            # One BLAS/OpenMP thread per process unless the user says otherwise: small models on a busy
-            # machine run many times slower when OpenMP threads spin against other processes.
-            threads = {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-            proc = subprocess.Popen(
-                cmd,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                text=True,  # universal newlines: a progress bar's \r updates arrive as lines
-                errors="replace",
-                env={**os.environ, **threads, **(env or {})},
-            )
-            echo = _ProgressEcho(log.stem)
-            for line in proc.stdout:
-                f.write(line)
-                echo(line)
-            f.flush()
-            proc.wait()
-        if proc.returncode != 0:
-            tail = "\n".join(log.read_text().splitlines()[-25:])
-            raise RuntimeError(
-                f"command failed (exit {proc.returncode}): {shlex.join(cmd)}\n--- {log} (tail) ---\n{tail}"
-            )
+        run_logged(cmd, log, env)
 
     # -- stages ------------------------------------------------------------------------------------
     def stage_generate(self) -> None:

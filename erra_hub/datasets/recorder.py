@@ -61,10 +61,11 @@ class RecordedEpisode:
         return [f[NEXT_STEP_KEY] for f in self.coarse]
 
 
-def _base_frame(ep: Episode, obs: Observation, split: str) -> dict:
+def base_frame(ep: Episode, depth_m: np.ndarray, tactile: float, split: str) -> dict:
+    """The fields every frame of both datasets has: the observation and the episode's bookkeeping."""
     return {
-        DEPTH_KEY: depth_to_mm(obs.depth_m),
-        STATE_KEY: np.array([obs.tactile], dtype=np.float32),
+        DEPTH_KEY: depth_to_mm(depth_m),
+        STATE_KEY: np.array([tactile], dtype=np.float32),
         TASK_ID_KEY: ep.task_id,
         FAMILY_KEY: ep.family,
         SCENE_KEY: ep.scene_id,
@@ -72,6 +73,25 @@ def _base_frame(ep: Episode, obs: Observation, split: str) -> dict:
         SEED_KEY: np.array([ep.seed], dtype=np.int64),
         "task": ep.instruction,
     }
+
+
+def primitive_fields(text: str, action, k: int, skill_done: bool, skill_success: bool) -> dict:
+    """The fields of a rollout frame about its primitive: the step, the action's bins and pose (the label),
+    and the skill's end and success; ``next.reward`` is 1.0 on the last primitive of a skill that succeeded."""
+    action = np.asarray(action)
+    return {
+        ACTION_LANGUAGE_KEY: text,
+        ACTION_KEY: action.astype(np.float32),
+        TARGET_POSE_KEY: action_to_pose(action).as_array(),
+        REWARD_KEY: np.array([float(skill_success)], dtype=np.float32),
+        DONE_KEY: np.array([skill_done], dtype=bool),
+        SUCCESS_KEY: np.array([skill_success], dtype=bool),
+        PRIMITIVE_INDEX_KEY: np.array([k], dtype=np.int64),
+    }
+
+
+def _base_frame(ep: Episode, obs: Observation, split: str) -> dict:
+    return base_frame(ep, obs.depth_m, obs.tactile, split)
 
 
 def record_episode(world: World, task_id: str, seed: int) -> RecordedEpisode:
@@ -101,15 +121,12 @@ def record_episode(world: World, task_id: str, seed: int) -> RecordedEpisode:
         skill_done: bool,
         skill_success: bool,
     ) -> None:
-        frame = _base_frame(ep, obs, split)
-        frame[ACTION_LANGUAGE_KEY] = ctx.step.text
-        frame[ACTION_KEY] = np.asarray(action).astype(np.float32)
-        frame[TARGET_POSE_KEY] = action_to_pose(action).as_array()
-        frame[REWARD_KEY] = np.array([float(skill_success)], dtype=np.float32)
-        frame[DONE_KEY] = np.array([skill_done], dtype=bool)
-        frame[SUCCESS_KEY] = np.array([skill_success], dtype=bool)
-        frame[PRIMITIVE_INDEX_KEY] = np.array([k], dtype=np.int64)
-        rec.rollouts.append(frame)
+        rec.rollouts.append(
+            {
+                **_base_frame(ep, obs, split),
+                **primitive_fields(ctx.step.text, action, k, skill_done, skill_success),
+            }
+        )
 
     rec.oracle = run_oracle_episode(world, task_id, seed, on_decision=on_decision, on_primitive=on_primitive)
     rec.success, rec.failure = rec.oracle.success, rec.oracle.failure

@@ -33,37 +33,24 @@ from typing import Any
 
 import numpy as np
 
-from erra_hub.core.actions import action_to_pose, validate_action
+from erra_hub.core.actions import validate_action
 from erra_hub.core.constants import (
-    ACTION_KEY,
     ACTION_LANGUAGE_KEY,
-    DEPTH_KEY,
-    FAMILY_KEY,
     FPS,
     OBS_ACTION_LANGUAGE,
     OBS_DEPTH,
     OBS_TACTILE,
     ROBOT_TYPE,
-    SCENE_KEY,
-    SEED_KEY,
-    SPLIT_KEY,
-    STATE_KEY,
-    TARGET_POSE_KEY,
-    TASK_ID_KEY,
 )
 from erra_hub.core.language import parse_step
 from erra_hub.core.seeds import episode_seed
 from erra_hub.datasets.features import (
-    DONE_KEY,
     EPISODE_SUCCESS_KEY,
-    PRIMITIVE_INDEX_KEY,
-    REWARD_KEY,
-    SUCCESS_KEY,
-    depth_to_mm,
     rollout_features,
 )
 from erra_hub.datasets.merge import _datasets_cache, dir_size_bytes
 from erra_hub.datasets.parts import TMP_PREFIX, _finalize_all, _write_json_atomic
+from erra_hub.datasets.recorder import base_frame, primitive_fields
 
 SKILL_ENV_ID = "erra_hub/ErraSkill-v0"
 PART_LEDGER = "part.json"
@@ -101,23 +88,12 @@ def read_ledger(parts_dir: Path, part: RelabelPart) -> dict:
     return json.loads((Path(parts_dir) / part.name / PART_LEDGER).read_text())
 
 
-def _frame(episode, obs: dict, label: np.ndarray, k: int, reward: float, done: bool, success: bool) -> dict:
+def _frame(episode, obs: dict, label: np.ndarray, k: int, done: bool, success: bool) -> dict:
+    """A rollout frame of the state ``obs`` with the expert's ``label`` (the recorder's own fields)."""
+    tactile = float(np.asarray(obs[OBS_TACTILE]).reshape(-1)[0])
     return {
-        DEPTH_KEY: depth_to_mm(obs[OBS_DEPTH]),
-        STATE_KEY: np.asarray(obs[OBS_TACTILE], dtype=np.float32).reshape(1),
-        ACTION_LANGUAGE_KEY: str(obs[OBS_ACTION_LANGUAGE]),
-        ACTION_KEY: label.astype(np.float32),
-        TARGET_POSE_KEY: action_to_pose(label).as_array(),
-        REWARD_KEY: np.array([reward], dtype=np.float32),
-        DONE_KEY: np.array([done], dtype=bool),
-        SUCCESS_KEY: np.array([success], dtype=bool),
-        PRIMITIVE_INDEX_KEY: np.array([k], dtype=np.int64),
-        TASK_ID_KEY: episode.task_id,
-        FAMILY_KEY: episode.family,
-        SCENE_KEY: episode.scene_id,
-        SPLIT_KEY: "train",
-        SEED_KEY: np.array([episode.seed], dtype=np.int64),
-        "task": episode.instruction,
+        **base_frame(episode, obs[OBS_DEPTH], tactile, "train"),
+        **primitive_fields(str(obs[OBS_ACTION_LANGUAGE]), label, k, done, success),
     }
 
 
@@ -133,9 +109,9 @@ def play_skill_episode(env, actor: Actor, obs: dict, info: dict, rng: np.random.
         next_obs, reward, term, trunc, next_info = env.step(executed)
         done = bool(term or trunc)
         success = bool(next_info["is_success"])
-        # next.reward as in the oracle rollouts: 1.0 on the last primitive of a skill that succeeded (the
-        # env's shaped reward, which scores the executed action against the label, stays in the ledger)
-        frames.append(_frame(episode, obs, label, k, float(success), done, success))
+        # next.reward as in the oracle rollouts (the env's shaped reward, which scores the executed action
+        # against the label, stays in the ledger)
+        frames.append(_frame(episode, obs, label, k, done, success))
         prims.append(
             {
                 "policy": policy.tolist(),

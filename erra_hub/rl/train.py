@@ -45,6 +45,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
 
+from erra_hub.commands import changed_options
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 from erra_hub.policies.erra_fine.processor_erra_fine import make_erra_fine_pre_post_processors
@@ -239,21 +240,12 @@ class ErraFineCallback(BaseCallback):
         return float(np.mean(self.successes)) if self.successes else None
 
 
-def _load_policy_config(path: str, device: str) -> ErraFineConfig:
-    """The checked config of an erra_fine checkpoint (``erra_hub.rl.actor.load_fine_config``)."""
-    return load_fine_config(path, device)
-
-
 def _check_resume(saved: dict[str, Any], cfg: FinePPOConfig, ckpt: Path) -> None:
-    current = cfg.to_dict()
-    diffs = {
-        k: (saved.get(k), current.get(k))
-        for k in sorted(set(saved) | set(current))
-        if k not in RESUME_MUTABLE and saved.get(k) != current.get(k)
-    }
+    diffs = changed_options(saved, cfg.to_dict(), RESUME_MUTABLE, "checkpoint")
     if diffs:
-        lines = ", ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in diffs.items())
-        raise ValueError(f"cannot resume from {ckpt}: it was trained with another config ({lines})")
+        raise ValueError(
+            f"cannot resume from {ckpt}: it was trained with another config ({', '.join(diffs)})"
+        )
 
 
 class FinePPORun:
@@ -316,9 +308,9 @@ class FinePPORun:
         cfg = self.cfg
         if self.resume_from is not None:
             path = str(self.resume_from / PRETRAINED_MODEL_DIR)
-            return ErraFinePolicy.from_pretrained(path, config=_load_policy_config(path, cfg.device)).train()
+            return ErraFinePolicy.from_pretrained(path, config=load_fine_config(path, cfg.device)).train()
         if cfg.init:
-            pcfg = _load_policy_config(cfg.init, cfg.device)
+            pcfg = load_fine_config(cfg.init, cfg.device)
             if pcfg.use_tactile != cfg.use_tactile:
                 raise ValueError(
                     f"--init {cfg.init} has use_tactile={pcfg.use_tactile}, run asks {cfg.use_tactile}"

@@ -371,15 +371,15 @@ def test_stage_progress_reaches_erra_run_s_output_and_the_log(tmp_path, capsys):
 
 
 def test_training_bars_are_echoed_at_most_every_interval(capsys):
-    from erra_hub.recipe import _ProgressEcho
+    from erra_hub.commands import ProgressEcho
 
-    echo = _ProgressEcho("train_coarse", every_s=0.0)
+    echo = ProgressEcho("train_coarse", every_s=0.0)
     echo("Training:  35%|###5      | 845/2400 [11:22<23:22,  1.11step/s]\n")
     echo("INFO step:2K smpl:77K loss:0.033\n")
     assert capsys.readouterr().out == (
         "    train_coarse: [progress] Training:  35%|###5      | 845/2400 [11:22<23:22,  1.11step/s]\n"
     )
-    slow = _ProgressEcho("train_fine", every_s=3600.0)
+    slow = ProgressEcho("train_fine", every_s=3600.0)
     slow("Training:  35%|###5      | 845/2400 [11:22<23:22,  1.11step/s]\n")
     assert capsys.readouterr().out == ""
 
