@@ -1,5 +1,6 @@
 """Running the project's console scripts from Python (recipes, DAgger): where they are, their flags, a
-logged run that echoes progress, and which options differ from a run's saved ones (resume checks).
+logged run that echoes progress, which options differ from a run's saved ones (resume checks), and the
+machine they ran on.
 
 Pure Python, beside ``core`` on the floor: every room may use it.
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import re
 import shlex
 import subprocess
@@ -18,6 +20,11 @@ from pathlib import Path
 from typing import Any
 
 _BAR = re.compile(r"\d+/\d+ \[[^\]]*(<|,)")  # a tqdm bar: "845/2400 [11:22<23:22, 1.11step/s]"
+
+
+def this_machine() -> str:
+    """A short description of the machine running this (OS, architecture, CPU cores)."""
+    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU cores"
 
 
 def console_script(name: str) -> str:

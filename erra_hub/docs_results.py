@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import re
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
+from erra_hub.commands import this_machine
 from erra_hub.eval.report import PAPER_TAB2, PAPER_TAB3
 
 FAMILIES = ("short", "long", "hybrid", "total")
@@ -31,11 +30,6 @@ _NAME = re.compile(r"[a-z0-9_]+")
 
 def _markers(name: str) -> tuple[str, str]:
     return f"<!-- results:{name}:start -->", f"<!-- results:{name}:end -->"
-
-
-def this_machine() -> str:
-    """A short description of the machine running this (OS, architecture, CPU cores)."""
-    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU cores"
 
 
 def _recipe_summary(recipe: dict) -> dict:

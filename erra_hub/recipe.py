@@ -76,6 +76,16 @@ class TrainFineStage:
     ppo_args: dict[str, Any] = field(
         default_factory=dict
     )  # erra-train-fine flags ({} = no PPO); --init: the last policy
+    # A motor policy trained elsewhere (a policy folder; in a suite, another member's name): nothing is
+    # trained, the recipe pushes and evaluates that policy (the paper's Infer-all uses ERRA's motor skills)
+    reuse: str = ""
+
+    def __post_init__(self):
+        if self.reuse and (self.bc_args or self.dagger_args or self.ppo_args):
+            raise ValueError(
+                "recipe key 'train_fine.reuse' names a trained motor policy: it excludes bc_args, dagger_args "
+                "and ppo_args (train one or reuse one)"
+            )
 
 
 @dataclass
@@ -172,6 +182,24 @@ def _check_targets(recipe: Recipe) -> None:
             raise ValueError(f"target {key!r} names no evaluate.extra run; extra runs: {names}")
 
 
+def union_seconds(markers: list[Path]) -> float:
+    """Wall seconds covered by the stage done markers that exist, overlapping stages counted once."""
+    spans, total = [], 0.0
+    for m in markers:
+        if m.exists():
+            d = json.loads(m.read_text())
+            if "started" in d:
+                spans.append((d["started"], d["ended"]))
+            else:  # a marker written before start/end times were recorded
+                total += d.get("seconds", 0.0)
+    reach = float("-inf")
+    for a, b in sorted(spans):
+        if b > reach:
+            total += b - max(a, reach)
+            reach = b
+    return total
+
+
 def _key(obj: Any) -> str:
     return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()
 
@@ -181,15 +209,25 @@ def _read(path: Path) -> str | None:
 
 
 class RecipeRunner:
-    def __init__(self, recipe: Recipe, out: Path | None = None):
+    def __init__(
+        self,
+        recipe: Recipe,
+        out: Path | None = None,
+        data_root: Path | None = None,
+        command: str | None = None,
+    ):
+        """``data_root``: where the datasets are (default ``<out>/data``); a suite's members share one.
+        ``command``: what the model cards name as the command that made them."""
         self.r = recipe
+        self.command = command or f"erra-run recipes/{recipe.name}.yaml"
         self.out = Path(out) if out is not None else Path("outputs") / recipe.name
+        self._data_root = Path(data_root) if data_root is not None else self.out / "data"
         self.times: dict[str, float] = {}
 
     # -- paths -------------------------------------------------------------------------------------
     @property
     def data_root(self) -> Path:
-        return self.out / "data"
+        return self._data_root
 
     def coarse_data(self) -> Path:
         return self.data_root / "erra-coarse-pairs"
@@ -203,6 +241,8 @@ class RecipeRunner:
     def fine_model(self) -> Path:
         """The motor policy the recipe ships: the last of BC -> DAgger -> PPO that it runs."""
         t = self.r.train_fine
+        if t.reuse:
+            return Path(t.reuse)
         phase = "ppo" if t.ppo_args else "dagger" if t.dagger_args else "bc"
         return self.out / "train_fine" / phase / "checkpoints" / "last" / "pretrained_model"
 
@@ -241,6 +281,8 @@ class RecipeRunner:
             return {"coarse_pairs": self._ledger_sha256(self.coarse_data())}
         if stage == "train_fine":
             inputs: dict[str, Any] = {}
+            if t.reuse:
+                inputs["reuse"] = weights_sha256(t.reuse)
             if t.bc_args:
                 inputs["rollouts"] = self._ledger_sha256(self.rollouts_data())
             if "init" in t.ppo_args:
@@ -344,6 +386,9 @@ class RecipeRunner:
 
     def stage_train_fine(self) -> None:
         t = self.r.train_fine
+        if t.reuse:  # trained elsewhere: only checked here, pushed and evaluated later
+            self._require(Path(t.reuse) / "model.safetensors", "train_fine of the recipe that trains it")
+            return
         init = None
         if t.bc_args:
             self._require(self.rollouts_data(), "generate")
@@ -413,7 +458,7 @@ class RecipeRunner:
                 f"--policy-dir={model}",
                 f"--repo-id={repo}",
                 f"--dataset-id={dataset}",
-                f"--command=erra-run recipes/{self.r.name}.yaml",
+                f"--command={self.command}",
                 *rep,
                 *hub,
             ]
@@ -453,11 +498,11 @@ class RecipeRunner:
             f"--trials-per-task={e.trials_per_task}",
             f"--workers={e.workers}",
             f"--seed-start={e.seed_start}",
+            f"--agent={e.agent}",  # the extra runs measure the same agent (its own flag may override it)
         ]
         self._run(
             [
                 *base,
-                f"--agent={e.agent}",
                 f"--split={e.split}",
                 f"--perturbation={e.perturbation}",
                 f"--out={self.eval_dir()}",
@@ -531,21 +576,7 @@ class RecipeRunner:
 
     def _busy_seconds(self) -> float:
         """Wall seconds the stages took, stages that ran side by side counted once (union of intervals)."""
-        spans, total = [], 0.0
-        for s in STAGES:
-            m = self._marker(s)
-            if m.exists():
-                d = json.loads(m.read_text())
-                if "started" in d:
-                    spans.append((d["started"], d["ended"]))
-                else:  # a marker written before start/end times were recorded
-                    total += d.get("seconds", 0.0)
-        reach = float("-inf")
-        for a, b in sorted(spans):
-            if b > reach:
-                total += b - max(a, reach)
-                reach = b
-        return total
+        return union_seconds([self._marker(s) for s in STAGES])
 
     def _require(self, path: Path, stage: str) -> None:
         if not path.exists():

@@ -1,6 +1,7 @@
 """The import contract between the rooms of ``erra_hub`` (read from the source: every import, lazy ones too).
 
-    core  <-  sim  <-  tasks  <-  envs  <-  viz  <-  datasets | rl | eval  <-  hub | dagger  <-  recipe | scripts
+    core  <-  sim  <-  tasks  <-  envs  <-  viz  <-  datasets | rl | eval  <-  hub | dagger  <-  recipe  <-  suite
+        <-  scripts
     core  <-  policies  (a policy loads and runs without PyBullet)  <-  rl | eval | hub | lerobot_plugins
 
 Each room imports only the rooms listed for it below; ``datasets``, ``rl`` and ``eval`` are siblings that do
@@ -37,12 +38,14 @@ ALLOWED: dict[str, set[str]] = {
     "lerobot_plugins": {"envs", "policies"},
     "dagger": {"datasets", "rl", "policies", "envs", "tasks"},
     "recipe": {"datasets", "hub", "eval", "rl", "policies", "envs", "tasks", "dagger"},
+    "suite": {"recipe", "eval"},
     "scripts": {
         "datasets",
         "rl",
         "eval",
         "hub",
         "recipe",
+        "suite",
         "viz",
         "policies",
         "envs",

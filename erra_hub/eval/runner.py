@@ -41,6 +41,8 @@ class EvalConfig:
     rerun: bool = False  # serve each worker's episodes live to a Rerun viewer (gRPC port 9876 + worker)
     rerun_save: str | None = None  # a directory: one .rrd per task-success trial
     plan_only: bool = False  # measure plan success only (planner + oracle skills); no motor-policy run
+    num_shards: int = 1  # split the trials over this many independent runs (cluster array jobs)
+    shard_index: int = 0  # this run's shard, in [0, num_shards): trials i with i % num_shards == shard_index
 
     def validate(self) -> None:
         if self.agent not in AGENTS:
@@ -55,13 +57,29 @@ class EvalConfig:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
         if self.seed_start < 0:
             raise ValueError(f"--seed-start must be >= 0, got {self.seed_start}")
+        if self.num_shards < 1:
+            raise ValueError(f"--num-shards must be >= 1, got {self.num_shards}")
+        if not 0 <= self.shard_index < self.num_shards:
+            raise ValueError(
+                f"--shard-index must be in [0, {self.num_shards - 1}] for --num-shards {self.num_shards}, "
+                f"got {self.shard_index}"
+            )
         if self.instructions is not None:
             InstructionFile.load(self.instructions)
 
     def identity(self) -> dict:
         """What must match for a run in the same --out directory to be resumed."""
         d = asdict(self)
-        for k in ("workers", "out", "device", "trials_per_task", "rerun", "rerun_save"):
+        for k in (
+            "workers",
+            "out",
+            "device",
+            "trials_per_task",
+            "rerun",
+            "rerun_save",
+            "num_shards",
+            "shard_index",
+        ):
             d.pop(k)
         if self.instructions:
             d["instructions_sha1"] = hashlib.sha1(Path(self.instructions).read_bytes()).hexdigest()
@@ -226,6 +244,49 @@ def _safe_trial(item: tuple[str, int]) -> dict:
 # ------------------------------------------------------------------------------------------------
 # Driver
 # ------------------------------------------------------------------------------------------------
+SHARDS_DIR = "shards"
+
+
+def ledger_path(cfg: EvalConfig) -> Path:
+    """Where this run appends its trials: ``trials.jsonl``, or its shard's own file under ``shards/``.
+
+    Shards never share a file, so array jobs on a shared file system need no locking; every run of the
+    same evaluation reads all of them (``done_trials``).
+    """
+    out = Path(cfg.out)
+    if cfg.num_shards == 1:
+        return out / "trials.jsonl"
+    return out / SHARDS_DIR / f"trials-{cfg.shard_index:04d}-of-{cfg.num_shards:04d}.jsonl"
+
+
+def done_trials(out: Path) -> dict[tuple[str, int], dict]:
+    """Every finished trial under ``out``: the main ledger and each shard's (the first row of a trial wins)."""
+    done: dict[tuple[str, int], dict] = {}
+    for path in [out / "trials.jsonl", *sorted((out / SHARDS_DIR).glob("trials-*.jsonl"))]:
+        for row in _read_ledger(path):
+            done.setdefault((row["task_id"], row["seed"]), row)
+    return done
+
+
+def trial_items(cfg: EvalConfig) -> list[tuple[str, int]]:
+    """The (task, seed) trials of the whole evaluation, in report order (shards do not change it)."""
+    items = [
+        (t, episode_seed("test", cfg.seed_start + i)) for t in cfg.tasks for i in range(cfg.trials_per_task)
+    ]
+    if cfg.perturbation == "human_add":
+        items = [it for it in items if HumanAdd.applies_to(it[0])]
+        if not items:
+            raise ValueError("human_add applies to tasks with trash or round objects; none selected")
+    return items
+
+
+def _write_identity(path: Path, ident: dict) -> None:
+    """Atomic: shard jobs starting together each write the same identity, none reads half a file."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(ident, indent=2))
+    tmp.replace(path)
+
+
 def _read_ledger(path: Path) -> list[dict]:
     rows = []
     if path.exists():
@@ -237,7 +298,13 @@ def _read_ledger(path: Path) -> list[dict]:
     return rows
 
 
-def evaluate(cfg: EvalConfig) -> dict:
+def evaluate(cfg: EvalConfig) -> dict | None:
+    """Runs the evaluation's missing trials and writes its report (returned).
+
+    A shard run (``num_shards > 1``) runs only its shard's missing trials into its own ledger and returns
+    None; the same config without shard flags is the merge: it reads every ledger, runs what is still
+    missing and writes the one report, trial for trial the report of an unsharded run.
+    """
     cfg.validate()
     _, _, side_info = load_sides(cfg)  # fail fast on bad checkpoints, before any episode
     out = Path(cfg.out)
@@ -254,18 +321,15 @@ def evaluate(cfg: EvalConfig) -> dict:
             )
         if old != ident:
             raise ValueError(f"{out} holds a different evaluation run ({ident_path}); use another --out")
-    ident_path.write_text(json.dumps(ident, indent=2))
-    ledger = out / "trials.jsonl"
-    done = {(r["task_id"], r["seed"]): r for r in _read_ledger(ledger)}
-    items = [
-        (t, episode_seed("test", cfg.seed_start + i)) for t in cfg.tasks for i in range(cfg.trials_per_task)
-    ]
-    if cfg.perturbation == "human_add":
-        items = [it for it in items if HumanAdd.applies_to(it[0])]
-        if not items:
-            raise ValueError("human_add applies to tasks with trash or round objects; none selected")
-    todo = [it for it in items if it not in done]
-    bar = Progress(len(items), f"eval {cfg.agent}", unit="trial", initial=len(items) - len(todo))
+    _write_identity(ident_path, ident)
+    ledger = ledger_path(cfg)
+    ledger.parent.mkdir(parents=True, exist_ok=True)
+    done = done_trials(out)
+    items = trial_items(cfg)
+    mine = items[cfg.shard_index :: cfg.num_shards]  # round robin: every shard gets every task
+    todo = [it for it in mine if it not in done]
+    shard = f" shard {cfg.shard_index}/{cfg.num_shards}" if cfg.num_shards > 1 else ""
+    bar = Progress(len(mine), f"eval {cfg.agent}{shard}", unit="trial", initial=len(mine) - len(todo))
     ran: list[dict] = []  # this run's trials, for the success rates shown with the progress
     with ledger.open("a") as f:
 
@@ -288,7 +352,15 @@ def evaluate(cfg: EvalConfig) -> dict:
         else:
             _run_pool(cfg, todo, record)
     bar.close()
-    rows = [done[it] for it in items if it in done]
+    if cfg.num_shards > 1:
+        missing = sum(it not in done for it in items)
+        print(
+            f"shard {cfg.shard_index}/{cfg.num_shards}: {len(mine)} trials in {ledger}; {missing} of the "
+            f"evaluation's {len(items)} trials are not done yet. When every shard is done, merge with the "
+            "same flags and no --num-shards/--shard-index (it writes the one report and runs any missing trial)"
+        )
+        return None
+    rows = [done[it] for it in items]
     meta = {
         "agent": cfg.agent,
         "coarse": cfg.coarse,

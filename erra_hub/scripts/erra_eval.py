@@ -3,6 +3,10 @@
     erra-eval --coarse PATH|oracle --fine PATH|oracle --agent erra|infer_all --tasks all \\
         --trials-per-task 500 --split seen --perturbation none --workers 2 --seed-start 0 --out DIR
     erra-eval compare DIR1 DIR2 ... --out DIR
+
+    # one shard of a cluster array job (same --out on a shared disk), then the merge: the same flags
+    # without the shard flags reads every shard's ledger and writes the one report
+    erra-eval ... --num-shards 16 --shard-index $SLURM_ARRAY_TASK_ID
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="measure plan success only (planner + oracle skills); skips the motor-policy run",
     )
+    ap.add_argument("--num-shards", type=int, default=1, help="split the trials over N independent runs")
+    ap.add_argument("--shard-index", type=int, default=0, help="this run's shard, in [0, N)")
     return ap
 
 
@@ -79,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
             rerun=a.rerun,
             rerun_save=a.rerun_save,
             plan_only=a.plan_only,
+            num_shards=a.num_shards,
+            shard_index=a.shard_index,
         )
         cfg.validate()
     except ValueError as e:
@@ -87,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         report = evaluate(cfg)
     except ValueError as e:
         ap.error(str(e))
+    if report is None:  # a shard: no report until the merge
+        return 0
     print((Path(cfg.out) / "report.md").read_text())
     fam = report["families"]["total"]
     task = "not measured" if fam["task_success"] is None else f"{100 * fam['task_success']:.1f}%"

@@ -1,6 +1,7 @@
 """``erra-run``: run a recipe (generate -> train_coarse -> train_fine -> push -> evaluate -> report).
 
 erra-run recipes/quickstart.yaml [--from STAGE] [--to STAGE] [--out DIR]
+erra-run recipes/paper_cpu.yaml   # a suite: members sharing one generation, reported as the paper's tables
 """
 
 from __future__ import annotations
@@ -9,19 +10,19 @@ import argparse
 import sys
 from pathlib import Path
 
-from erra_hub.recipe import STAGES, RecipeRunner, load_recipe
+from erra_hub.recipe import STAGES
+from erra_hub.suite import run_any
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="erra-run", description=__doc__.split("\n")[0])
-    ap.add_argument("recipe", type=Path)
+    ap.add_argument("recipe", type=Path, help="a recipe or suite YAML")
     ap.add_argument("--from", dest="start", default=STAGES[0], choices=STAGES)
     ap.add_argument("--to", dest="stop", default=STAGES[-1], choices=STAGES)
     ap.add_argument("--out", type=Path, default=None, help="default: outputs/<recipe name>")
     a = ap.parse_args(argv)
     try:
-        runner = RecipeRunner(load_recipe(a.recipe), a.out)
-        runner.run(a.start, a.stop)
+        run_any(a.recipe, a.out, a.start, a.stop)
     except ValueError as e:
         ap.error(str(e))
     except RuntimeError as e:

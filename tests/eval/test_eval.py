@@ -276,3 +276,53 @@ def test_plan_only_never_runs_the_motor_policy(tmp_path, monkeypatch):
     assert tot["task_success"] is None and tot["task_ci95"] is None
     md = (tmp_path / "ev" / "report.md").read_text()
     assert "not run: --plan-only" in md and "| 100.0% | - |" in md
+
+
+def _trials_by_key(out) -> dict:
+    from erra_hub.eval.runner import done_trials
+
+    return {k: {f: v for f, v in row.items() if f != "wall_s"} for k, row in done_trials(out).items()}
+
+
+def _without_timing(report: dict) -> dict:
+    drop = ("mean_episode_s",)
+    strip = lambda rates: {k: v for k, v in rates.items() if k not in drop}  # noqa: E731
+    rep = {k: v for k, v in report.items() if k != "cost"}
+    rep["tasks"] = {t: strip(r) for t, r in report["tasks"].items()}
+    rep["families"] = {f: strip(r) for f, r in report["families"].items()}
+    return rep
+
+
+def test_two_shards_and_the_merge_give_the_unsharded_report_trial_for_trial(tmp_path, capsys):
+    from erra_hub.eval.runner import ledger_path
+
+    common = dict(tasks=("open_drawer", "grasp_round"), trials_per_task=3, workers=1, perturbation="slip")
+    whole = evaluate(EvalConfig(**common, out=str(tmp_path / "whole")))
+    sharded = tmp_path / "sharded"
+    shards = [EvalConfig(**common, out=str(sharded), num_shards=2, shard_index=i) for i in (0, 1)]
+    assert evaluate(shards[0]) is None  # a shard writes no report
+    assert not (sharded / "report.json").exists()
+    assert "3 of the evaluation's 6 trials are not done yet" in capsys.readouterr().out
+    first = ledger_path(shards[0]).read_text().splitlines()
+    assert len(first) == 3  # round robin over the task-major trial list: both tasks in each shard
+    assert {json.loads(r)["task_id"] for r in first} == {"open_drawer", "grasp_round"}
+    evaluate(shards[1])
+    evaluate(shards[0])  # a requeued shard job: nothing re-run, nothing duplicated
+    assert ledger_path(shards[0]).read_text().splitlines() == first
+    merged = evaluate(EvalConfig(**common, out=str(sharded)))  # the merge: same flags, no shard flags
+    assert not (sharded / "trials.jsonl").read_text()  # it ran no trial: the shards did all of them
+    assert _trials_by_key(sharded) == _trials_by_key(tmp_path / "whole")
+    assert _without_timing(merged) == _without_timing(whole)
+    md = lambda d: [ln for ln in (d / "report.md").read_text().splitlines() if not ln.startswith("Cost")]  # noqa: E731
+    assert md(sharded) == md(tmp_path / "whole")
+
+
+def test_a_shard_of_another_evaluation_or_out_of_range_is_refused(tmp_path):
+    base = dict(tasks=("open_drawer",), trials_per_task=2, workers=1, out=str(tmp_path / "ev"))
+    with pytest.raises(ValueError, match="--shard-index must be in \\[0, 1\\]"):
+        EvalConfig(**base, num_shards=2, shard_index=2).validate()
+    with pytest.raises(ValueError, match="--num-shards must be >= 1"):
+        EvalConfig(**base, num_shards=0).validate()
+    evaluate(EvalConfig(**base, num_shards=2, shard_index=0))
+    with pytest.raises(ValueError, match="different evaluation run"):
+        evaluate(EvalConfig(**{**base, "seed_start": 7}, num_shards=2, shard_index=1))

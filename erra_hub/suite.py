@@ -1,0 +1,321 @@
+"""Suites: several recipes that share one generation and are reported together (the paper's tables).
+
+A suite YAML has a ``generate`` section (run once, into ``outputs/<suite>/data``) and ``members``: each an
+ordinary recipe without ``name``/``generate``/``targets`` (``train_coarse``, ``train_fine``, ``push``,
+``evaluate``), run under ``outputs/<suite>/<member>/`` by the same :class:`~erra_hub.recipe.RecipeRunner`
+stage code and done markers as a single recipe, so each stage is skipped, resumed or rerun exactly as
+there. ``train_fine.reuse: <member>`` ships another member's motor policy instead of training one (the
+paper's Infer-all runs ERRA's motor skills). The trainings of all members share one pool of
+``parallel_jobs`` processes (one BLAS thread each). The ``report`` stage places every member's
+evaluations (their main run and their ``evaluate.extra`` runs) into the paper's Tab. 2 / Tab. 3 and the
+perturbation table (``erra_hub.eval.paper``) and writes ``outputs/<suite>/report/`` plus an
+``erra-eval compare`` of all rows.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import re
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from erra_hub.recipe import STAGES, GenerateStage, Recipe, RecipeRunner, _build, _check_targets, union_seconds
+
+_MEMBER = re.compile(r"[a-z][a-z0-9_]*")
+_MEMBER_KEYS = ("description", "train_coarse", "train_fine", "push", "evaluate", "parallel_training")
+
+
+@dataclass
+class Suite:
+    name: str
+    members: dict[str, Recipe]
+    description: str = ""
+    generate: GenerateStage = field(default_factory=GenerateStage)
+    # "MEMBER.METRIC" or "MEMBER.EXTRA.METRIC", e.g. {"erra.task_success": 0.9}
+    targets: dict[str, float] = field(default_factory=dict)
+    parallel_jobs: int = 2  # trainings run at once (one process per core)
+
+
+def is_suite_file(path: str | Path) -> bool:
+    data = yaml.safe_load(Path(path).read_text()) if Path(path).exists() else None
+    return isinstance(data, dict) and "members" in data
+
+
+def load_suite(path: str | Path) -> Suite:
+    """Reads and checks a suite YAML; every error names the key, before anything runs."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"suite not found: {path}")
+    data = yaml.safe_load(path.read_text()) or {}
+    allowed = ("name", "description", "generate", "members", "targets", "parallel_jobs")
+    for key in data:
+        if key not in allowed:
+            raise ValueError(f"unknown suite key {key!r}; allowed: {list(allowed)}")
+    name = data.get("name")
+    if not isinstance(name, str) or not name:
+        raise ValueError("suite needs a 'name'")
+    members_raw = data.get("members")
+    if not isinstance(members_raw, dict) or not members_raw:
+        raise ValueError("suite key 'members' must map member names to recipe sections")
+    jobs = data.get("parallel_jobs", 2)
+    if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
+        raise ValueError(f"suite key 'parallel_jobs' must be an int >= 1, got {jobs!r}")
+    gen = _build(GenerateStage, data.get("generate") or {}, "generate")
+    members: dict[str, Recipe] = {}
+    for member, section in members_raw.items():
+        if not isinstance(member, str) or not _MEMBER.fullmatch(member):
+            raise ValueError(f"member name {member!r} must be lower-case letters, digits and '_'")
+        if not isinstance(section, dict):
+            raise ValueError(f"suite key 'members.{member}' must be a mapping")
+        for key in section:
+            if key not in _MEMBER_KEYS:
+                raise ValueError(
+                    f"unknown key 'members.{member}.{key}'; a member has {list(_MEMBER_KEYS)} "
+                    "(generate and targets are the suite's)"
+                )
+        recipe = _build(
+            Recipe, {"name": f"{name}-{member}", **section, "generate": data.get("generate") or {}}, ""
+        )
+        _check_targets(recipe)
+        members[member] = recipe
+    _check_members(members)
+    suite = Suite(
+        name=name,
+        members=members,
+        description=data.get("description", ""),
+        generate=gen,
+        targets=data.get("targets") or {},
+        parallel_jobs=jobs,
+    )
+    _check_suite_targets(suite)
+    return suite
+
+
+def _check_members(members: dict[str, Recipe]) -> None:
+    ids: dict[str, str] = {}
+    datasets = [m for m, r in members.items() if r.push.datasets]
+    if len(datasets) > 1:
+        raise ValueError(f"members {datasets} all push the shared datasets: set push.datasets: true on one")
+    for member, r in members.items():
+        ref = r.train_fine.reuse
+        if ref in members:
+            if members[ref].train_fine.reuse:
+                raise ValueError(
+                    f"'members.{member}.train_fine.reuse: {ref}' names a member that trains no motor policy"
+                )
+            if ref == member:
+                raise ValueError(f"'members.{member}.train_fine.reuse' names the member itself")
+        for key in ("coarse_repo_id", "fine_repo_id"):
+            repo = getattr(r.push, key)
+            if repo in ids:
+                raise ValueError(
+                    f"'members.{member}.push.{key}' {repo!r} is also {ids[repo]}: one id per model"
+                )
+            ids[repo] = f"members.{member}.push.{key}"
+
+
+def _check_suite_targets(suite: Suite) -> None:
+    for key, goal in suite.targets.items():
+        member, _, rest = key.partition(".")
+        if member not in suite.members:
+            raise ValueError(f"target {key!r} names no member; members: {list(suite.members)}")
+        if not isinstance(goal, int | float) or isinstance(goal, bool):
+            raise ValueError(f"target {key!r} must be a number, got {goal!r}")
+        probe = Recipe(name="probe", evaluate=suite.members[member].evaluate, targets={rest: goal})
+        try:
+            _check_targets(probe)
+        except ValueError as e:
+            raise ValueError(f"target {key!r}: {e}") from None
+
+
+class SuiteRunner:
+    def __init__(self, suite: Suite, out: Path | None = None):
+        self.s = suite
+        self.out = Path(out) if out is not None else Path("outputs") / suite.name
+        # The shared data and its generate marker live at the suite's top level.
+        self.data = RecipeRunner(Recipe(name=suite.name, generate=suite.generate), self.out)
+        self.data.command = f"erra-run recipes/{suite.name}.yaml"
+        self.members: dict[str, RecipeRunner] = {}
+        command = f"erra-run recipes/{suite.name}.yaml"  # what the cards and the report name
+        refs = {
+            m: r.train_fine.reuse for m, r in suite.members.items() if r.train_fine.reuse in suite.members
+        }
+        for member, recipe in suite.members.items():
+            if member not in refs:
+                self.members[member] = RecipeRunner(recipe, self.out / member, self.data.data_root, command)
+        for member, ref in refs.items():  # a reused motor policy is the other member's shipped one
+            recipe = copy.deepcopy(suite.members[member])
+            recipe.train_fine.reuse = str(self.members[ref].fine_model())
+            self.members[member] = RecipeRunner(recipe, self.out / member, self.data.data_root, command)
+        self.members = {m: self.members[m] for m in suite.members}  # the suite's order
+        self.times: dict[str, float] = {}
+
+    def report_dir(self) -> Path:
+        return self.out / "report"
+
+    # -- driver ------------------------------------------------------------------------------------
+    def run(self, start: str = STAGES[0], stop: str = STAGES[-1]) -> dict | None:
+        for s in (start, stop):
+            if s not in STAGES:
+                raise ValueError(f"unknown stage {s!r}; stages: {STAGES}")
+        chosen = STAGES[STAGES.index(start) : STAGES.index(stop) + 1]
+        if not chosen:
+            raise ValueError(f"--from {start} comes after --to {stop}")
+        self.out.mkdir(parents=True, exist_ok=True)
+        suite_json = {**asdict(self.s), "members": {m: asdict(r) for m, r in self.s.members.items()}}
+        (self.out / "suite.json").write_text(json.dumps(suite_json, indent=2))
+        for runner in self.members.values():
+            runner.out.mkdir(parents=True, exist_ok=True)
+            (runner.out / "recipe.json").write_text(json.dumps(asdict(runner.r), indent=2))
+        from rich.console import Console
+
+        console = Console()
+        result = None
+        step = 0
+        for stage in chosen:
+            step += 1
+            head = f"[{step}/{len(chosen)}] {stage}"
+            if stage == "generate":
+                if self.data.is_done("generate"):
+                    console.print(f"{head}: done earlier, skipped")
+                    continue
+                console.print(f"[bold]{head}[/bold]")
+                self.data._timed("generate")
+                console.print(f"    generate finished in {self.data.times['generate']:.1f} s")
+            elif stage == "train_fine" and "train_coarse" in chosen:
+                step -= 1
+                continue  # trained in one pool with train_coarse (counted there)
+            elif stage in ("train_coarse", "train_fine"):
+                stages = [s for s in ("train_coarse", "train_fine") if s in chosen]
+                if len(stages) == 2:
+                    step += 1
+                    head = f"[{step - 1}-{step}/{len(chosen)}] train_coarse + train_fine"
+                self._train(stages, console, head)
+            elif stage == "report":
+                console.print(f"[bold]{head}[/bold]")
+                result = self.stage_report()
+            else:
+                for member, runner in self.members.items():
+                    if runner.is_done(stage):
+                        console.print(f"{head} {member}: done earlier, skipped")
+                        continue
+                    console.print(f"[bold]{head} {member}[/bold]")
+                    runner._timed(stage)
+                    console.print(f"    {member} {stage} finished in {runner.times[stage]:.1f} s")
+        return result
+
+    def _train(self, stages: list[str], console, head: str) -> None:
+        """Every member's trainings in one pool; a reused motor policy is checked once the rest are done."""
+        jobs, later = [], []
+        for member, runner in self.members.items():
+            for stage in stages:
+                if runner.is_done(stage):
+                    console.print(f"{head} {member} {stage}: done earlier, skipped")
+                elif stage == "train_fine" and runner.r.train_fine.reuse:
+                    later.append((member, runner, stage))
+                else:
+                    jobs.append((member, runner, stage))
+        if jobs:
+            console.print(
+                f"[bold]{head}: {', '.join(f'{m} {s}' for m, _, s in jobs)} "
+                f"({min(self.s.parallel_jobs, len(jobs))} at a time)[/bold]"
+            )
+        errors = []
+        with ThreadPoolExecutor(max_workers=self.s.parallel_jobs) as pool:
+            futures = [(m, s, r, pool.submit(r._timed, s)) for m, r, s in jobs]
+            for member, stage, runner, fut in futures:
+                try:
+                    fut.result()
+                    console.print(f"    {member} {stage} finished in {runner.times[stage]:.1f} s")
+                except Exception as e:  # noqa: BLE001 - the other trainings finish and are reported first
+                    errors.append(e)
+        if errors:
+            raise errors[0]
+        for member, runner, stage in later:
+            runner._timed(stage)
+            console.print(f"    {member} {stage}: reuses {runner.fine_model()}")
+
+    # -- report ------------------------------------------------------------------------------------
+    def eval_reports(self) -> dict[str, dict]:
+        """Every member evaluation's ``report.json`` by ``member`` / ``member/extra``; refuses stale ones."""
+        reports = {}
+        for member, runner in self.members.items():
+            if runner.fresh_report() is None:
+                raise ValueError(
+                    f"{runner.eval_dir() / 'report.json'} is missing or describes other weights than member "
+                    f"{member!r}'s models: run the suite again with --from evaluate"
+                )
+            reports[member] = json.loads((runner.eval_dir() / "report.json").read_text())
+            for extra in runner.r.evaluate.extra:
+                path = runner.eval_dir() / extra["name"] / "report.json"
+                runner._require(path, "evaluate")
+                reports[f"{member}/{extra['name']}"] = json.loads(path.read_text())
+        return reports
+
+    def stage_report(self) -> dict:
+        from erra_hub.eval.paper import build_paper_report, write_paper_report
+        from erra_hub.eval.report import compare
+
+        reports = self.eval_reports()
+        measured = {key: self._measured(key) for key in self.s.targets}
+        meta = {
+            "title": f"ERRA: the paper tables, reproduced (suite {self.s.name})",
+            "suite": self.s.name,
+            "command": self.data.command,
+            "stage_seconds": self.stage_seconds(),
+            "total_seconds": self.busy_seconds(),
+            "targets": self.s.targets,
+            "measured": measured,
+            "targets_met": all(v is not None and v >= self.s.targets[k] for k, v in measured.items()),
+        }
+        report = build_paper_report(reports, meta)
+        write_paper_report(self.report_dir(), report)
+        dirs = [
+            self.members[k.split("/")[0]].eval_dir() / k.split("/")[1]
+            if "/" in k
+            else self.members[k].eval_dir()
+            for k in reports
+        ]
+        compare(dirs, self.report_dir() / "compare")
+        print((self.report_dir() / "report.md").read_text())
+        for key, goal in self.s.targets.items():
+            value = measured[key]
+            shown = "not measured" if value is None else f"{100 * value:.1f}%"
+            verdict = "met" if value is not None and value >= goal else "MISSED"
+            print(f"target {key}: {shown} (gate {100 * goal:.1f}%): {verdict}")
+        return report
+
+    def _measured(self, key: str) -> float | None:
+        member, _, rest = key.partition(".")
+        runner = self.members[member]
+        name, _, metric = rest.rpartition(".")
+        path = runner.eval_dir() / name / "report.json" if name else runner.eval_dir() / "report.json"
+        runner._require(path, "evaluate")
+        return json.loads(path.read_text())["families"]["total"].get(metric)
+
+    def _markers(self) -> list[tuple[str, Path]]:
+        out = [("generate", self.data._marker("generate"))]
+        for member, runner in self.members.items():
+            out += [(f"{member}.{s}", runner._marker(s)) for s in STAGES if s not in ("generate", "report")]
+        return out
+
+    def stage_seconds(self) -> dict[str, float]:
+        return {name: json.loads(m.read_text()).get("seconds") for name, m in self._markers() if m.exists()}
+
+    def busy_seconds(self) -> float:
+        """Wall seconds of all stages, those that ran side by side counted once (union of intervals)."""
+        return union_seconds([m for _, m in self._markers()])
+
+
+def run_any(path: str | Path, out: Path | None, start: str, stop: str) -> Any:
+    """``erra-run``'s dispatch: a suite file (it has ``members``) or a single recipe."""
+    from erra_hub.recipe import load_recipe
+
+    if is_suite_file(path):
+        return SuiteRunner(load_suite(path), out).run(start, stop)
+    return RecipeRunner(load_recipe(path), out).run(start, stop)

@@ -1,0 +1,89 @@
+# The paper's Tab. 2 / Tab. 3 on two CPU cores: the paper's data size and protocol, models that train here.
+# A suite: its members are recipes that share one generation (outputs/paper_cpu/data), one training pool and
+# one report (outputs/paper_cpu/report/report.md: our rows beside the paper's). `erra-run recipes/paper_cpu.yaml`
+name: paper_cpu
+description: >-
+  The paper's tables on 2 CPU cores: 300 episodes per task, the frozen MiniLM planner (soft prompts) with its
+  w/o-touch and Infer-all twins, the BC + DAgger motor policy and its w/o-touch twin, every row of Tab. 2 and
+  Tab. 3 plus slip and human-added object, on test seeds.
+generate:
+  episodes_per_task: 300
+  tasks: all
+  workers: 2
+  seed_start: 0
+parallel_jobs: 2  # trainings at once, one process per core
+members:
+  erra:
+    train_coarse:
+      args: &planner
+        policy.backbone: minilm  # frozen all-MiniLM-L6-v2 + peft prefix tuning + a small fusion T5
+        policy.lm_word_dropout: 0.15
+        policy.image_encoder: tiny
+        policy.train_image_encoder: true
+        policy.optimizer_lr: 0.001
+        policy.depth_input: height
+        policy.heightmap_max_m: 0.1
+        policy.image_crop: "[0.17,0.12,0.58,0.76]"
+        policy.tiny_conv_stem: true
+        policy.augment_shift_px: 4
+        policy.tiny_dropout: 0.1
+        policy.device: cpu
+        batch_size: 32
+        steps: 5000
+        save_freq: 5000
+        log_freq: 200
+        num_workers: 1
+    train_fine:
+      bc_args: &motor
+        policy.encoder: heightmap
+        policy.optimizer_lr: 0.001
+        policy.device: cpu
+        policy.push_to_hub: false
+        batch_size: 32
+        steps: 6000
+        save_freq: 2000
+        log_freq: 200
+        num_workers: 1
+      dagger_args: &dagger
+        rounds: 2
+        episodes_per_round: 600
+        train_steps: 1500
+        lr: 0.0003
+        train_args: {num_workers: 1}
+    push: {coarse_repo_id: lab/erra-coarse-paper-cpu, fine_repo_id: lab/erra-fine-paper-cpu, datasets: true}
+    evaluate:
+      agent: erra
+      trials_per_task: 100
+      workers: 2
+      extra:
+        - {name: unseen_verb, split: unseen_verb, trials-per-task: 50}
+        - {name: unseen_noun, split: unseen_noun, trials-per-task: 50}
+        - {name: unseen_verb_noun, split: unseen_verb_noun, trials-per-task: 50}
+        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 50}
+        - {name: human_add, perturbation: human_add, trials-per-task: 50}
+  no_touch:  # ERRA w/o touch: no tactile input to either policy
+    train_coarse:
+      args: {<<: *planner, policy.use_tactile: false}
+    train_fine:
+      bc_args: {<<: *motor, policy.use_tactile: false}
+      dagger_args: *dagger
+    push: {coarse_repo_id: lab/erra-coarse-paper-cpu-no-touch, fine_repo_id: lab/erra-fine-paper-cpu-no-touch, datasets: false}
+    evaluate: {agent: erra, trials_per_task: 50, workers: 2}
+  infer_all:  # the whole plan from the first observation, executed without replanning, by ERRA's motor policy
+    train_coarse:
+      args: {<<: *planner, policy.plan_mode: infer_all}
+    train_fine: {reuse: erra}
+    push: {coarse_repo_id: lab/erra-coarse-paper-cpu-infer-all, fine_repo_id: lab/erra-fine-paper-cpu-infer-all, datasets: false}
+    evaluate:
+      agent: infer_all
+      trials_per_task: 50
+      workers: 2
+      extra:
+        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 50}
+        - {name: human_add, perturbation: human_add, trials-per-task: 50}
+targets:  # the issue's targets for the closed loop (learned planner + learned motor policy)
+  erra.plan_success: 0.95
+  erra.task_success: 0.9
+  erra.unseen_verb.plan_success: 0.76
+  erra.unseen_noun.plan_success: 0.78
+  erra.unseen_verb_noun.plan_success: 0.62
