@@ -13,8 +13,25 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 
+# PyPI has no pybullet wheel for Python 3.12, so pip builds one from source. Built in pip's isolated build
+# environment it lacks numpy, and getCameraImage then returns Python tuples: a 240x320 depth frame costs
+# about twice as long (benchmarks/bench_sim.py). So the wheel is built once per machine against numpy, kept
+# in $(WHEELS), and installed before the rest; the install fails if the pybullet it installed has no numpy.
+PYBULLET := pybullet==3.2.7
+WHEELS ?= $(HOME)/.cache/erra-hub/wheels
+
 $(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install "numpy>=2.0,<2.3" setuptools wheel
+	@if ! ls $(WHEELS)/pybullet-3.2.7-*.whl >/dev/null 2>&1; then \
+		echo "building $(PYBULLET) against numpy (once per machine, a few minutes) into $(WHEELS)"; \
+		tmp=$$(mktemp -d) && \
+		$(BIN)/pip wheel --no-build-isolation --no-deps --no-cache-dir "$(PYBULLET)" -w $$tmp && \
+		mkdir -p $(WHEELS) && mv $$tmp/pybullet-*.whl $(WHEELS)/ && rm -rf $$tmp; \
+	fi
+	$(BIN)/pip install --force-reinstall --no-deps --no-index --find-links $(WHEELS) "$(PYBULLET)"
 	$(BIN)/pip install -e ".[dev]"
+	$(BIN)/python -c "import sys, pybullet; sys.exit(0 if pybullet.isNumpyEnabled() else \
+		'pybullet has no numpy support: remove $(WHEELS)/pybullet-*.whl and run make install again')"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -182,9 +182,16 @@ def bench_env(steps: int) -> dict:
 
 
 def measure(episodes: int, env_steps: int) -> dict:
+    import pybullet
+
     import erra_hub
 
-    res = {"tree": str(Path(erra_hub.__file__).resolve().parents[1]), "frame_s": bench_frame()}
+    res = {
+        "tree": str(Path(erra_hub.__file__).resolve().parents[1]),
+        "python": sys.executable,
+        "pybullet_numpy": bool(pybullet.isNumpyEnabled()),  # arrays from getCameraImage, not tuples
+        "frame_s": bench_frame(),
+    }
     res.update(bench_oracle(episodes))
     res.update(bench_parts(4))
     res.update(bench_env(env_steps))
@@ -197,10 +204,10 @@ def measure(episodes: int, env_steps: int) -> dict:
 RATES = ("oracle_decisions_per_s", "env_steps_per_s_w1", "env_steps_per_s_w2")
 
 
-def _run_in(tree: Path, episodes: int, env_steps: int) -> dict:
+def _run_in(tree: Path, episodes: int, env_steps: int, python: str = sys.executable) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
     cmd = [
-        sys.executable,
+        python,
         str(HERE),
         "--measure-json",
         "--episodes",
@@ -227,7 +234,9 @@ def render_md(report: dict) -> str:
         "# Simulator benchmark",
         "",
         f"Command: `{report['command']}`  ",
-        f"Machine: {report['machine']}; load average before/after: {report['load_avg']}",
+        f"Machine: {report['machine']}; load average before/after: {report['load_avg']}  ",
+        "pybullet built with numpy (this tree / baseline): "
+        + " / ".join(str(report["runs"][k][0].get("pybullet_numpy")) for k in reversed(list(report["runs"]))),
         "",
         "| measure | this tree |" + (" baseline | speed-up |" if "baseline" in report else ""),
         "|---|---|" + ("---|---|" if "baseline" in report else ""),
@@ -261,6 +270,11 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=8, help="oracle episodes per measurement")
     ap.add_argument("--env-steps", type=int, default=150, help="ErraSkill-v0 steps per process")
     ap.add_argument("--baseline-tree", type=Path, default=None, help="older checkout to compare against")
+    ap.add_argument(
+        "--baseline-python",
+        default=sys.executable,
+        help="the interpreter of the baseline (e.g. a venv with the previous install: its pybullet)",
+    )
     ap.add_argument("--reps", type=int, default=2, help="measurements per tree with --baseline-tree")
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_sim"))
     ap.add_argument("--measure-json", action="store_true", help=argparse.SUPPRESS)
@@ -274,7 +288,8 @@ def main() -> None:
     for rep in range(args.reps if args.baseline_tree else 1):
         for tree in trees:
             t = time.perf_counter()
-            runs[str(tree)].append(_run_in(tree, args.episodes, args.env_steps))
+            python = args.baseline_python if tree != TREE else sys.executable
+            runs[str(tree)].append(_run_in(tree, args.episodes, args.env_steps, python))
             print(f"[bench_sim] rep {rep + 1} {tree}: {time.perf_counter() - t:.0f} s", flush=True)
     keys = [k for k, v in runs[str(TREE)][0].items() if isinstance(v, float)]
     report = {

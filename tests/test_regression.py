@@ -1,4 +1,9 @@
-"""Behaviour is unchanged: seeded outputs equal the stored artefacts bit for bit.
+"""Behaviour is unchanged: seeded outputs equal the stored artefacts.
+
+The simulator's traces and every discrete output (actions, steps, text, heightmaps, points) are compared bit
+for bit; the policies' float outputs (logits, values, losses) within ``FLOAT_RTOL`` / ``FLOAT_ATOL``, since
+float32 kernels round differently on other CPUs (an AMD EPYC gave differences up to 1.1e-6 relative on
+the artefacts an Intel machine wrote), while a real change moves them by far more.
 
 A change that alters behaviour on purpose regenerates them (``make artifacts``, see
 ``tests/regression_artifacts.py``) and says so in its commit message.
@@ -15,6 +20,19 @@ import regression_artifacts as ra
 from erra_hub.tasks import TASK_IDS
 
 REGENERATE = "if the change is intended, regenerate with `make artifacts` and say so in the commit"
+FLOAT_RTOL, FLOAT_ATOL = 1e-4, 1e-5
+
+
+SCORES = ("_logits", "_value", "_loss")  # the float outputs of a network; the rest is discrete or exact
+
+
+def _same(key: str, got: np.ndarray, want: np.ndarray) -> bool:
+    """Exact for discrete outputs, within the cross-CPU rounding for a network's scores."""
+    if got.shape != want.shape or got.dtype != want.dtype:
+        return False
+    if key.endswith(SCORES):
+        return bool(np.allclose(got, want, rtol=FLOAT_RTOL, atol=FLOAT_ATOL))
+    return bool(np.array_equal(got, want))
 
 
 @pytest.fixture(scope="module")
@@ -52,14 +70,24 @@ def test_policy_outputs_match_the_artifacts(policy_outputs):
     with np.load(ra.POLICIES) as f:
         stored = {k: f[k] for k in f.files}
     assert sorted(policy_outputs) == sorted(stored)
-    differ = [k for k in stored if not np.array_equal(policy_outputs[k], stored[k])]
+    differ = [k for k in stored if not _same(k, policy_outputs[k], stored[k])]
     assert not differ, f"outputs differ from tests/artifacts/policies.npz: {differ}; {REGENERATE}"
 
 
-def test_the_comparison_is_exact(policy_outputs):
-    """The stored logits are not all zeros or ties: a one-ulp change would be caught."""
+def test_the_comparison_bites(policy_outputs):
+    """The stored scores are not all zeros or ties, and a change beyond the rounding tolerance is caught, as is
+    a one-ulp change of a discrete output."""
     with np.load(ra.POLICIES) as f:
-        logits = f["fine_image_logits"]
+        logits, heightmap = f["fine_image_logits"], f["heightmap"]
     assert np.unique(logits).size > logits.size // 2
-    nudged = np.nextafter(logits, np.float32(np.inf))
-    assert not np.array_equal(nudged, policy_outputs["fine_image_logits"])
+    assert _same("fine_image_logits", policy_outputs["fine_image_logits"], logits)
+    nudged = logits * np.float32(1 + 10 * FLOAT_RTOL) + np.float32(10 * FLOAT_ATOL)
+    assert not _same("fine_image_logits", nudged, logits)
+    assert not _same("heightmap", np.nextafter(heightmap, np.float32(np.inf)), heightmap)
+    assert all(
+        k.endswith(SCORES)
+        or policy_outputs[k].dtype.kind != "f"
+        or k in ("heightmap", "points_stride4")
+        or k.endswith("select_action")
+        for k in policy_outputs
+    )
