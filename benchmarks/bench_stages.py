@@ -47,8 +47,9 @@ def _timed(cmd: list[str], tree: Path, log: Path) -> float:
     return time.perf_counter() - t
 
 
-def run_tree(tree: Path, coarse: Path, fine: Path, args: argparse.Namespace, work: Path, log: Path) -> dict:
-    py = sys.executable
+def run_tree(
+    tree: Path, coarse: Path, fine: Path, args: argparse.Namespace, work: Path, log: Path, py: str
+) -> dict:
     root = work / "data"
     shutil.rmtree(root, ignore_errors=True)
     gen = [
@@ -94,6 +95,11 @@ def main() -> None:
         default=None,
         help="the same motor-policy weights with a config the older tree reads (default: --fine)",
     )
+    ap.add_argument(
+        "--baseline-python",
+        default=sys.executable,
+        help="the interpreter of the baseline (e.g. a venv with the previous install: its pybullet)",
+    )
     ap.add_argument("--episodes-per-task", type=int, default=10)
     ap.add_argument("--trials-per-task", type=int, default=5)
     ap.add_argument("--reps", type=int, default=1)
@@ -106,12 +112,18 @@ def main() -> None:
     log = args.out / "bench_stages.log"
     trees = {"baseline": args.baseline_tree.resolve(), "current": TREE}
     models = {"baseline": (args.coarse, args.baseline_fine or args.fine), "current": (args.coarse, args.fine)}
+    pythons = {"baseline": args.baseline_python, "current": sys.executable}
+    probe = "import pybullet; print(bool(pybullet.isNumpyEnabled()))"
+    numpy_pb = {
+        k: subprocess.run([py, "-c", probe], capture_output=True, text=True).stdout.strip().splitlines()[-1]
+        for k, py in pythons.items()
+    }
     runs: dict[str, list[dict]] = {k: [] for k in trees}
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench_stages_") as tmp:
         for rep in range(args.reps):
             for name, tree in trees.items():
-                r = run_tree(tree, *models[name], args, Path(tmp) / name, log)
+                r = run_tree(tree, *models[name], args, Path(tmp) / name, log, pythons[name])
                 runs[name].append(r)
                 print(f"[bench_stages] rep {rep + 1} {name} ({tree}): {r}", flush=True)
     med = {
@@ -124,6 +136,8 @@ def main() -> None:
         "machine": f"{os.cpu_count()} CPUs",
         "load_avg": [round(load0, 2), round(os.getloadavg()[0], 2)],
         "trees": {k: str(v) for k, v in trees.items()},
+        "pythons": pythons,
+        "pybullet_numpy": numpy_pb,
         "median_s": med,
         "speedup": speedup,
         "runs": runs,
@@ -133,7 +147,9 @@ def main() -> None:
         "# Quickstart stages, side by side",
         "",
         f"Command: `{report['command']}`  ",
-        f"Load average before/after: {report['load_avg']}",
+        f"Load average before/after: {report['load_avg']}  ",
+        f"Interpreters: baseline `{pythons['baseline']}` (pybullet with numpy: {numpy_pb['baseline']}), "
+        f"this tree `{pythons['current']}` ({numpy_pb['current']})",
         "",
         "| stage | baseline s | this tree s | speed-up |",
         "|---|---|---|---|",

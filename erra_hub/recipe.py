@@ -182,6 +182,30 @@ def _check_targets(recipe: Recipe) -> None:
             raise ValueError(f"target {key!r} names no evaluate.extra run; extra runs: {names}")
 
 
+def targets_met(targets: dict[str, float], measured: dict[str, float | None]) -> bool:
+    return all(measured[k] is not None and measured[k] >= goal for k, goal in targets.items())
+
+
+def print_targets(targets: dict[str, float], measured: dict[str, float | None]) -> None:
+    """One line per target: the measured value, the gate and whether it was met."""
+    for key, goal in targets.items():
+        value = measured[key]
+        shown = "not measured" if value is None else f"{100 * value:.1f}%"
+        verdict = "met" if value is not None and value >= goal else "MISSED"
+        print(f"target {key}: {shown} (gate {100 * goal:.1f}%): {verdict}")
+
+
+def chosen_stages(start: str, stop: str) -> tuple[str, ...]:
+    """The stages from ``start`` to ``stop`` (``--from`` / ``--to``), checked."""
+    for s in (start, stop):
+        if s not in STAGES:
+            raise ValueError(f"unknown stage {s!r}; stages: {STAGES}")
+    chosen = STAGES[STAGES.index(start) : STAGES.index(stop) + 1]
+    if not chosen:
+        raise ValueError(f"--from {start} comes after --to {stop}")
+    return chosen
+
+
 def union_seconds(markers: list[Path]) -> float:
     """Wall seconds covered by the stage done markers that exist, overlapping stages counted once."""
     spans, total = [], 0.0
@@ -543,17 +567,11 @@ class RecipeRunner:
             "task_success": tot["task_success"],
             "targets": self.r.targets,
             "measured": measured,
-            "targets_met": all(
-                measured[k] is not None and measured[k] >= v for k, v in self.r.targets.items()
-            ),
+            "targets_met": targets_met(self.r.targets, measured),
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         print((self.eval_dir() / "report.md").read_text())
-        for key, goal in self.r.targets.items():
-            value = measured[key]
-            shown = "not measured" if value is None else f"{100 * value:.1f}%"
-            verdict = "met" if value is not None and value >= goal else "MISSED"
-            print(f"target {key}: {shown} (gate {100 * goal:.1f}%): {verdict}")
+        print_targets(self.r.targets, measured)
         return summary
 
     def _measured(self, target: str, total: dict) -> float | None:
@@ -586,12 +604,7 @@ class RecipeRunner:
 
     # -- driver ------------------------------------------------------------------------------------
     def run(self, start: str = STAGES[0], stop: str = STAGES[-1]) -> None:
-        for s in (start, stop):
-            if s not in STAGES:
-                raise ValueError(f"unknown stage {s!r}; stages: {STAGES}")
-        chosen = STAGES[STAGES.index(start) : STAGES.index(stop) + 1]
-        if not chosen:
-            raise ValueError(f"--from {start} comes after --to {stop}")
+        chosen = chosen_stages(start, stop)
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "recipe.json").write_text(json.dumps(asdict(self.r), indent=2))
         from rich.console import Console

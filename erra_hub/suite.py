@@ -24,7 +24,18 @@ from typing import Any
 
 import yaml
 
-from erra_hub.recipe import STAGES, GenerateStage, Recipe, RecipeRunner, _build, _check_targets, union_seconds
+from erra_hub.recipe import (
+    STAGES,
+    GenerateStage,
+    Recipe,
+    RecipeRunner,
+    _build,
+    _check_targets,
+    chosen_stages,
+    print_targets,
+    targets_met,
+    union_seconds,
+)
 
 _MEMBER = re.compile(r"[a-z][a-z0-9_]*")
 _MEMBER_KEYS = ("description", "train_coarse", "train_fine", "push", "evaluate", "parallel_training")
@@ -160,12 +171,7 @@ class SuiteRunner:
 
     # -- driver ------------------------------------------------------------------------------------
     def run(self, start: str = STAGES[0], stop: str = STAGES[-1]) -> dict | None:
-        for s in (start, stop):
-            if s not in STAGES:
-                raise ValueError(f"unknown stage {s!r}; stages: {STAGES}")
-        chosen = STAGES[STAGES.index(start) : STAGES.index(stop) + 1]
-        if not chosen:
-            raise ValueError(f"--from {start} comes after --to {stop}")
+        chosen = chosen_stages(start, stop)
         self.out.mkdir(parents=True, exist_ok=True)
         suite_json = {**asdict(self.s), "members": {m: asdict(r) for m, r in self.s.members.items()}}
         (self.out / "suite.json").write_text(json.dumps(suite_json, indent=2))
@@ -271,7 +277,7 @@ class SuiteRunner:
             "total_seconds": self.busy_seconds(),
             "targets": self.s.targets,
             "measured": measured,
-            "targets_met": all(v is not None and v >= self.s.targets[k] for k, v in measured.items()),
+            "targets_met": targets_met(self.s.targets, measured),
         }
         report = build_paper_report(reports, meta)
         write_paper_report(self.report_dir(), report)
@@ -283,11 +289,7 @@ class SuiteRunner:
         ]
         compare(dirs, self.report_dir() / "compare")
         print((self.report_dir() / "report.md").read_text())
-        for key, goal in self.s.targets.items():
-            value = measured[key]
-            shown = "not measured" if value is None else f"{100 * value:.1f}%"
-            verdict = "met" if value is not None and value >= goal else "MISSED"
-            print(f"target {key}: {shown} (gate {100 * goal:.1f}%): {verdict}")
+        print_targets(self.s.targets, measured)
         return report
 
     def _measured(self, key: str) -> float | None:

@@ -7,7 +7,6 @@ intervals and stand beside the paper's; the paper's claims are checked against t
 
 from __future__ import annotations
 
-import json
 import platform
 from importlib import metadata
 from pathlib import Path
@@ -20,6 +19,7 @@ from erra_hub.eval.report import (
     _ci,
     _pct,
     plot_per_task,
+    write_json_atomic,
 )
 from erra_hub.tasks import TASK_IDS
 
@@ -301,10 +301,7 @@ def render_paper_markdown(report: dict) -> str:
 
 def write_paper_report(out_dir: Path, report: dict) -> None:
     """``report.json``, ``report.md`` and ``per_task.png`` (the Tab. 2 rows) under ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / "report.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(out_dir / "report.json")
+    write_json_atomic(out_dir / "report.json", report)
     (out_dir / "report.md").write_text(render_paper_markdown(report))
     tab2 = [{**rep, "label": name} for key, name in TAB2_ROWS if (rep := report["tab2"].get(key))]
     if tab2:

@@ -171,11 +171,16 @@ def plot_per_task(reports: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def write_json_atomic(path: Path, obj: dict) -> None:
+    """``path`` holds either the old content or all of ``obj``, never half of it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    tmp.replace(path)
+
+
 def write_report(out_dir: Path, report: dict) -> None:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / "report.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(out_dir / "report.json")
+    write_json_atomic(out_dir / "report.json", report)
     (out_dir / "report.md").write_text(render_markdown(report))
     plot_per_task([report], out_dir / "per_task.png")
 

@@ -93,16 +93,21 @@ class FakeCommands:
         return (repo / "snapshots" / (repo / "refs" / "main").read_text() / "README.md").read_text()
 
 
-@pytest.fixture
-def fake_recipe(tmp_path, monkeypatch):
+def install_fakes(tmp_path, monkeypatch, fake: FakeCommands) -> FakeCommands:
+    """A private local hub and LeRobot home under ``tmp_path``; every stage command goes to ``fake``."""
     import huggingface_hub.constants as hf_constants
     import lerobot.datasets.dataset_metadata as dataset_metadata
 
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
     monkeypatch.setattr(hf_constants, "HF_HUB_CACHE", str(tmp_path / "hub"))
     monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "lerobot")
-    fake = FakeCommands(tmp_path / "hub")
     monkeypatch.setattr(RecipeRunner, "_run", lambda self, cmd, log, env=None: fake(cmd, log, env))
+    return fake
+
+
+@pytest.fixture
+def fake_recipe(tmp_path, monkeypatch):
+    fake = install_fakes(tmp_path, monkeypatch, FakeCommands(tmp_path / "hub"))
 
     def runner(recipe: dict) -> RecipeRunner:
         path = tmp_path / "r.yaml"

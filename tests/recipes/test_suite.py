@@ -6,10 +6,9 @@ from collections import Counter
 
 import pytest
 import yaml
-from conftest import FakeCommands
+from conftest import FakeCommands, install_fakes
 
 from erra_hub.eval.report import build_report, wilson_interval
-from erra_hub.recipe import RecipeRunner
 from erra_hub.suite import SuiteRunner, is_suite_file, load_suite
 
 TASKS = "grasp_round,open_drawer,clean_table,put_into_drawer_clean_table"
@@ -93,14 +92,7 @@ class PaperFakeCommands(FakeCommands):
 
 @pytest.fixture
 def fake_suite(tmp_path, monkeypatch):
-    import huggingface_hub.constants as hf_constants
-    import lerobot.datasets.dataset_metadata as dataset_metadata
-
-    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
-    monkeypatch.setattr(hf_constants, "HF_HUB_CACHE", str(tmp_path / "hub"))
-    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "lerobot")
-    fake = PaperFakeCommands(tmp_path / "hub")
-    monkeypatch.setattr(RecipeRunner, "_run", lambda self, cmd, log, env=None: fake(cmd, log, env))
+    fake = install_fakes(tmp_path, monkeypatch, PaperFakeCommands(tmp_path / "hub"))
 
     def runner(suite: dict) -> SuiteRunner:
         path = tmp_path / "s.yaml"
