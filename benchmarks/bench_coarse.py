@@ -106,7 +106,30 @@ def test_frames(repo_id: str, root: Path):
     return [ds[i] for i in range(len(ds))]
 
 
-def predict(policy, frames, constrained: bool, batch: int = 64) -> list[str]:
+def load_with_processors(ckpt: Path):
+    """The policy and its saved preprocessor (the dataset's depth in mm -> metres, as in training)."""
+    from lerobot.policies import make_pre_post_processors
+
+    import erra_hub.lerobot_plugins  # noqa: F401  (registers the depth step the saved preprocessor names)
+    from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
+
+    policy = ErraCoarsePolicy.from_pretrained(ckpt).eval()
+    pre, _ = make_pre_post_processors(
+        policy.config,
+        pretrained_path=str(ckpt),
+        preprocessor_overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+            "normalizer_processor": {
+                "features": policy.config.input_features,
+                "norm_map": policy.config.normalization_mapping,
+            },
+        },
+    )
+    return policy, pre
+
+
+def predict(policy, frames, constrained: bool, batch: int = 64, pre=None) -> list[str]:
     out = []
     for i in range(0, len(frames), batch):
         chunk = frames[i : i + batch]
@@ -115,7 +138,7 @@ def predict(policy, frames, constrained: bool, batch: int = 64) -> list[str]:
             DEPTH_KEY: torch.stack([f[DEPTH_KEY] for f in chunk]),
             STATE_KEY: torch.stack([f[STATE_KEY].reshape(1) for f in chunk]),
         }
-        out.extend(policy.generate_text_batch(b, constrained=constrained))
+        out.extend(policy.generate_text_batch(pre(b) if pre is not None else b, constrained=constrained))
     return out
 
 
@@ -128,18 +151,16 @@ def accuracy_table(frames, predicted, label_key: str, group_key: str) -> dict[st
 
 
 def evaluate(name: str, ckpt: Path, frames) -> dict:
-    from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
-
-    policy = ErraCoarsePolicy.from_pretrained(ckpt).eval()
+    policy, pre = load_with_processors(ckpt)
     result: dict = {}
     if name == "infer_all":
         first = [f for f in frames if int(f["frame_index"]) == 0]
         for mode, constrained in (("greedy", False), ("constrained", True)):
-            pred = predict(policy, first, constrained)
+            pred = predict(policy, first, constrained, pre=pre)
             result[mode] = {"plan_exact_match_per_family": accuracy_table(first, pred, PLAN_KEY, FAMILY_KEY)}
         return result
     for mode, constrained in (("greedy", False), ("constrained", True)):
-        pred = predict(policy, frames, constrained)
+        pred = predict(policy, frames, constrained, pre=pre)
         result[mode] = {
             "per_task": accuracy_table(frames, pred, NEXT_STEP_KEY, TASK_ID_KEY),
             "per_label": accuracy_table(frames, pred, NEXT_STEP_KEY, NEXT_STEP_KEY),
