@@ -106,29 +106,6 @@ def test_frames(repo_id: str, root: Path):
     return [ds[i] for i in range(len(ds))]
 
 
-def load_with_processors(ckpt: Path):
-    """The policy and its saved preprocessor (the dataset's depth in mm -> metres, as in training)."""
-    from lerobot.policies import make_pre_post_processors
-
-    import erra_hub.lerobot_plugins  # noqa: F401  (registers the depth step the saved preprocessor names)
-    from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
-
-    policy = ErraCoarsePolicy.from_pretrained(ckpt).eval()
-    pre, _ = make_pre_post_processors(
-        policy.config,
-        pretrained_path=str(ckpt),
-        preprocessor_overrides={
-            "device_processor": {"device": "cpu"},
-            "rename_observations_processor": {"rename_map": {}},
-            "normalizer_processor": {
-                "features": policy.config.input_features,
-                "norm_map": policy.config.normalization_mapping,
-            },
-        },
-    )
-    return policy, pre
-
-
 def predict(policy, frames, constrained: bool, batch: int = 64, pre=None) -> list[str]:
     out = []
     for i in range(0, len(frames), batch):
@@ -151,7 +128,10 @@ def accuracy_table(frames, predicted, label_key: str, group_key: str) -> dict[st
 
 
 def evaluate(name: str, ckpt: Path, frames) -> dict:
-    policy, pre = load_with_processors(ckpt)
+    from erra_hub.policies.loading import load_coarse_with_preprocessor
+
+    policy, pre, _ = load_coarse_with_preprocessor(ckpt)
+    policy.eval()
     result: dict = {}
     if name == "infer_all":
         first = [f for f in frames if int(f["frame_index"]) == 0]

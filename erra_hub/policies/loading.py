@@ -48,3 +48,27 @@ def resolve_weights_sha256(spec: str) -> str:
     except Exception as e:
         raise ValueError(f"cannot find the weights of {spec!r} ({WEIGHTS_FILE}): {e}") from None
     return file_sha256(path)
+
+
+def load_coarse_with_preprocessor(path):
+    """A saved ``erra_coarse`` checkpoint and its saved preprocessor, on the CPU (the dataset's depth in mm ->
+    metres, as in training), for scoring dataset batches the LeRobot way."""
+    from lerobot.policies import make_pre_post_processors
+
+    import erra_hub.policies.processing  # noqa: F401  (registers the depth step the saved preprocessor names)
+    from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
+
+    policy = ErraCoarsePolicy.from_pretrained(path)
+    pre, post = make_pre_post_processors(
+        policy.config,
+        pretrained_path=str(path),
+        preprocessor_overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+            "normalizer_processor": {
+                "features": policy.config.input_features,
+                "norm_map": policy.config.normalization_mapping,
+            },
+        },
+    )
+    return policy, pre, post

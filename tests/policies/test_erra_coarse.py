@@ -627,22 +627,9 @@ def test_missing_label_for_infer_all_is_a_clear_error():
 
 
 def load_checkpoint(path):
-    from lerobot.policies import make_pre_post_processors
+    from erra_hub.policies.loading import load_coarse_with_preprocessor
 
-    policy = ErraCoarsePolicy.from_pretrained(path)
-    pre, post = make_pre_post_processors(
-        policy.config,
-        pretrained_path=str(path),
-        preprocessor_overrides={
-            "device_processor": {"device": "cpu"},
-            "rename_observations_processor": {"rename_map": {}},
-            "normalizer_processor": {
-                "features": policy.config.input_features,
-                "norm_map": policy.config.normalization_mapping,
-            },
-        },
-    )
-    return policy, pre, post
+    return load_coarse_with_preprocessor(path)
 
 
 def test_lerobot_train_cli_writes_a_loadable_checkpoint(coarse_dataset_root, tmp_path, monkeypatch):
