@@ -3,10 +3,14 @@
 ``publish`` copies an ``erra-eval`` report (plus the run's date, machine and command, and the recipe and stage
 times that ``erra-run`` left beside it) into ``docs/results/<name>.json`` and rewrites the README table between
 ``<!-- results:<name>:start -->`` and ``<!-- results:<name>:end -->``; ``check`` exits 1 when the README and the
-committed files disagree (``tests/test_docs_results.py`` runs it)::
+committed files disagree (``tests/test_docs_results.py`` runs it). A suite's paper report (``erra-run`` on a
+suite writes ``outputs/<suite>/report/report.json``) is published the same way and renders as the paper's
+Tab. 2 / Tab. 3 with our rows beside the paper's::
 
     python -m erra_hub.docs_results publish --name quickstart --report outputs/quickstart/eval/report.json \\
         --command "make quickstart"
+    python -m erra_hub.docs_results publish --name paper_cpu --report outputs/paper_cpu/report/report.json \\
+        --command "erra-run recipes/paper_cpu.yaml"
     python -m erra_hub.docs_results check
 """
 
@@ -20,6 +24,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from erra_hub.commands import this_machine
+from erra_hub.eval.paper import paper_tables
 from erra_hub.eval.report import PAPER_TAB2, PAPER_TAB3
 
 FAMILIES = ("short", "long", "hybrid", "total")
@@ -86,6 +91,51 @@ def result_record(
     return record
 
 
+def is_paper_report(report: dict) -> bool:
+    """Whether ``report`` is a suite's paper report (``erra_hub.eval.paper``), not one ``erra-eval`` report."""
+    return "tab2" in report and "claims" in report
+
+
+def paper_record(
+    name: str, report: dict, command: str, source: str, date: str | None = None, machine: str | None = None
+) -> dict:
+    """The content of ``docs/results/<name>.json`` for a paper report (its stage times travel inside it)."""
+    if not _NAME.fullmatch(name):
+        raise ValueError(f"result name must be lower-case letters, digits and '_', got {name!r}")
+    if not report.get("tab2"):
+        raise ValueError("the paper report has no Tab. 2 row: did the suite's evaluate stage run?")
+    return {
+        "name": name,
+        "kind": "paper",
+        "date": date or datetime.now(UTC).strftime("%Y-%m-%d"),
+        "machine": machine or report.get("environment", {}).get("machine") or this_machine(),
+        "command": command,
+        "source": source,
+        "report": report,
+    }
+
+
+def render_paper_block(record: dict) -> str:
+    """The README block of a paper record: a caption naming the run, Tab. 2 / Tab. 3, perturbations, claims."""
+    report = record["report"]
+    caption = f"`{record['command']}` on {record['date']}, {record['machine']}"
+    if report.get("total_seconds"):
+        caption += f", {report['total_seconds'] / 60:.0f} min of stages"
+    caption += (
+        f" (`docs/results/{record['name']}.json`; source: {record['source']}). Ours: rate [95% Wilson "
+        "interval] on test seeds; the paper's rows: its Tab. 2 / Tab. 3 (500 trials per task)."
+    )
+    lines = [caption, "", *paper_tables(report, level="####")]
+    if report.get("stage_seconds"):
+        lines += ["", _stages_line(report["stage_seconds"])]
+    return "\n".join(lines)
+
+
+def render_block(record: dict) -> str:
+    """A result file's README block, by its kind."""
+    return render_paper_block(record) if record.get("kind") == "paper" else render_table(record)
+
+
 def _label(record: dict) -> str:
     r = record.get("recipe") or {}
     names = {"tiny": "tiny T5", "minilm": "MiniLM-L6"}
@@ -140,9 +190,8 @@ def render_table(record: dict) -> str:
 def _footer(record: dict) -> list[str]:
     """Stage times and the recipe's gates, when the run left them."""
     out = []
-    stages = record.get("stage_seconds") or {}
-    if stages:
-        out.append("Stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items() if v is not None) + ".")
+    if record.get("stage_seconds"):
+        out.append(_stages_line(record["stage_seconds"]))
     targets, measured = record.get("targets") or {}, record.get("measured") or {}
     if targets:
         gates = []
@@ -152,6 +201,10 @@ def _footer(record: dict) -> list[str]:
             gates.append(f"{key} {_pct(value)} (gate {_pct(goal)}: {verdict})")
         out.append("Gates: " + "; ".join(gates) + ".")
     return ["", *out] if out else []
+
+
+def _stages_line(stages: dict[str, float | None]) -> str:
+    return "Stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items() if v is not None) + "."
 
 
 def _pct(rate: float | None) -> str:
@@ -183,17 +236,35 @@ def publish(
 ) -> Path:
     """Writes ``results_dir/<name>.json`` from a report and rewrites its README table; returns the file.
 
-    ``recipe.json`` and ``summary.json`` are read from the run folder (``<out>/eval/report.json`` -> ``<out>``)
-    where ``erra-run`` left them. The README is checked for its markers before anything is written.
+    For an ``erra-eval`` report, ``recipe.json`` and ``summary.json`` are read from the run folder
+    (``<out>/eval/report.json`` -> ``<out>``) where ``erra-run`` left them; a suite's paper report carries its
+    own. The README is checked for its markers before anything is written.
     """
     report_path = Path(report_path)
     if not report_path.is_file():
         raise ValueError(f"no report at {report_path} (run erra-eval or erra-run first)")
+    report = json.loads(report_path.read_text())
+    if is_paper_report(report):
+        record = paper_record(name, report, command, str(report_path), date, machine)
+    else:
+        record = _eval_record(name, report, report_path, command, date, machine)
+    text = replace_block(Path(readme).read_text(), name, render_block(record))
+    out = Path(results_dir) / f"{name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=2) + "\n")
+    Path(readme).write_text(text)
+    return out
+
+
+def _eval_record(
+    name: str, report: dict, report_path: Path, command: str, date: str | None, machine: str | None
+) -> dict:
+    """``result_record`` of one ``erra-eval`` report, with what ``erra-run`` left beside it."""
     run_dir = report_path.parent.parent
     load = lambda p: json.loads(p.read_text()) if p.is_file() else None  # noqa: E731
-    record = result_record(
+    return result_record(
         name,
-        json.loads(report_path.read_text()),
+        report,
         command,
         source=str(report_path),
         date=date,
@@ -206,12 +277,6 @@ def publish(
             if (sub / "report.json").is_file()
         },
     )
-    text = replace_block(Path(readme).read_text(), name, render_table(record))
-    out = Path(results_dir) / f"{name}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=2) + "\n")
-    Path(readme).write_text(text)
-    return out
 
 
 def check(readme: Path = README, results_dir: Path = RESULTS_DIR) -> list[str]:
@@ -222,7 +287,7 @@ def check(readme: Path = README, results_dir: Path = RESULTS_DIR) -> list[str]:
     for path in files:
         record = json.loads(path.read_text())
         try:
-            expected = replace_block(text, record["name"], render_table(record))
+            expected = replace_block(text, record["name"], render_block(record))
         except ValueError as e:
             problems.append(f"{path}: {e}")
             continue
@@ -245,7 +310,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     pub = sub.add_parser("publish", help="copy a report into docs/results/ and rewrite its README table")
     pub.add_argument("--name", required=True, help="result name, e.g. quickstart (the README markers' name)")
-    pub.add_argument("--report", type=Path, required=True, help="an erra-eval report.json")
+    pub.add_argument(
+        "--report", type=Path, required=True, help="an erra-eval report.json, or a suite's report/report.json"
+    )
     pub.add_argument("--command", required=True, help="the command that produced the run, as a user types it")
     pub.add_argument("--date", default=None, help="the run's date (default: today, UTC)")
     pub.add_argument("--machine", default=None, help="the machine (default: OS, architecture and CPU cores)")

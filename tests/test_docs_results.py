@@ -93,3 +93,63 @@ def test_the_recipe_s_extra_evaluations_join_the_table(tmp_path):
     assert row + " 62.5% | - |" in text
     assert "| paper ERRA, unseen_verb_noun | 99% | 94% |" in text
     assert check(readme, results) == []
+
+
+def _paper_report(tmp_path) -> Path:
+    """A suite's paper report from two small erra-eval reports, written where ``erra-run`` leaves it."""
+    from erra_hub.eval.paper import build_paper_report
+    from erra_hub.eval.report import build_report
+
+    def rows(ok: int) -> list[dict]:
+        return [
+            {"task_id": "open_drawer", "seed": i, "plan_success": i < ok, "task_success": i < ok - 1,
+             "decisions": 2, "wall_s": 1.0, "events": []}
+            for i in range(4)
+        ]  # fmt: skip
+
+    meta = {"agent": "erra", "split": "seen", "perturbation": "none", "trials_per_task": 4, "variant": "full"}
+    reports = {
+        "erra": build_report(rows(4), meta),
+        "erra/unseen_noun": build_report(rows(3), {**meta, "split": "unseen_noun"}),
+    }
+    report = build_paper_report(reports, {"stage_seconds": {"generate": 61.0}, "total_seconds": 4200.0})
+    path = tmp_path / "outputs" / "paper_cpu" / "report" / "report.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(report))
+    return path
+
+
+def test_a_suite_s_paper_report_renders_as_the_paper_s_tables(tmp_path):
+    readme, results = tmp_path / "README.md", tmp_path / "docs" / "results"
+    readme.write_text("<!-- results:paper_cpu:start -->\n<!-- results:paper_cpu:end -->\n")
+    report = _paper_report(tmp_path)
+    publish(
+        "paper_cpu",
+        report,
+        "erra-run recipes/paper_cpu.yaml",
+        machine="m",
+        readme=readme,
+        results_dir=results,
+    )
+    record = json.loads((results / "paper_cpu.json").read_text())
+    assert record["kind"] == "paper" and record["report"] == json.loads(report.read_text())
+    text = readme.read_text()
+    assert "#### Tab. 2: simulation experiments" in text and "#### Tab. 3: unseen instructions" in text
+    assert "| ERRA (ours) | 4 | 100.0% [" in text and "| ERRA (paper) | 500 | 100% | 94% |" in text
+    assert "| Unseen noun (ours) | 4 | 75.0% [" in text and "| Infer-all (ours) | - | not run" in text
+    assert "70 min of stages" in text and "Stages: generate 61 s." in text
+    assert check(readme, results) == []
+    readme.write_text(text.replace("| ERRA (ours) | 4 | 100.0%", "| ERRA (ours) | 4 | 99.0%"))
+    (problem,) = check(readme, results)
+    assert "'paper_cpu' table differs" in problem
+
+
+def test_a_paper_report_without_a_tab2_row_is_refused(tmp_path):
+    readme, results = tmp_path / "README.md", tmp_path / "docs" / "results"
+    readme.write_text("<!-- results:paper_cpu:start -->\n<!-- results:paper_cpu:end -->\n")
+    path = _paper_report(tmp_path)
+    report = json.loads(path.read_text())
+    path.write_text(json.dumps({**report, "tab2": {}}))
+    with pytest.raises(ValueError, match="no Tab. 2 row"):
+        publish("paper_cpu", path, "erra-run recipes/paper_cpu.yaml", readme=readme, results_dir=results)
+    assert not results.exists()

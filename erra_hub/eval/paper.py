@@ -79,7 +79,7 @@ def _trials(report: dict) -> str:
 
 
 def _tab(rows: dict, order, paper: dict, title: str) -> list[str]:
-    lines = [f"## {title}", "", *_header("Method")]
+    lines = [title, "", *_header("Method")]
     for key, name in order:
         rep = rows.get(key)
         ours = ["not run"] + ["-"] * (2 * len(FAMILY_ORDER) - 1) if rep is None else _family_cells(rep)
@@ -235,6 +235,47 @@ def _claim_line(c: dict) -> str:
     return f"| {c['claim']}{goal} | {shown if shown is not None else '-'} | {verdict} |"
 
 
+def paper_tables(report: dict, level: str = "##") -> list[str]:
+    """Tab. 2, Tab. 3, the perturbations, any other rows and the claims, as markdown lines under ``level``
+    headings (``report.md`` and the README's results section both show them)."""
+    lines = [
+        *_tab(
+            report["tab2"],
+            TAB2_ROWS,
+            PAPER_TAB2,
+            f"{level} Tab. 2: simulation experiments (seen instructions)",
+        ),
+        "",
+        *_tab(report["tab3"], TAB3_ROWS, PAPER_TAB3, f"{level} Tab. 3: unseen instructions (ERRA)"),
+        "",
+        f"{level} Perturbations (seen instructions)",
+        "",
+        "| perturbation | method | trials per task | task success | without it | drop (points) | perturbed trials | recovered |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in report["perturbations"]:
+        drop = "-" if r["drop_points"] is None else f"{r['drop_points']:.1f}"
+        rec = "-" if r["recovered"] is None else _pct(r["recovered"])
+        lines.append(
+            f"| {r['perturbation']} | {r['method']} | {r['trials_per_task']} | {_pct(r['task_success'])} "
+            f"{_ci(r['task_ci95'])} | {_pct(r['unperturbed_task_success'])} | {drop} | "
+            f"{r['perturbed_trials'] or '-'} | {rec} |"
+        )
+    if report["other"]:
+        lines += ["", f"{level} Other rows", "", *_header("Row")]
+        for label, rep in report["other"].items():
+            lines.append(f"| {label} | {_trials(rep)} | " + " | ".join(_family_cells(rep)) + " |")
+    lines += [
+        "",
+        f"{level} Claims and targets, as measured",
+        "",
+        "| claim | measured | verdict |",
+        "|---|---|---|",
+    ]
+    lines += [_claim_line(c) for c in report["claims"]]
+    return lines
+
+
 def render_paper_markdown(report: dict) -> str:
     env = report["environment"]
     lines = [
@@ -249,29 +290,8 @@ def render_paper_markdown(report: dict) -> str:
         "oracle skills; task = planner + the learned motor policy. Ours: rate [95% Wilson interval]; the "
         "paper's rows are its Tab. 2 / Tab. 3 (500 trials per task).",
         "",
-        *_tab(report["tab2"], TAB2_ROWS, PAPER_TAB2, "Tab. 2: simulation experiments (seen instructions)"),
-        "",
-        *_tab(report["tab3"], TAB3_ROWS, PAPER_TAB3, "Tab. 3: unseen instructions (ERRA)"),
-        "",
-        "## Perturbations (seen instructions)",
-        "",
-        "| perturbation | method | trials per task | task success | without it | drop (points) | perturbed trials | recovered |",
-        "|---|---|---|---|---|---|---|---|",
+        *paper_tables(report),
     ]
-    for r in report["perturbations"]:
-        drop = "-" if r["drop_points"] is None else f"{r['drop_points']:.1f}"
-        rec = "-" if r["recovered"] is None else _pct(r["recovered"])
-        lines.append(
-            f"| {r['perturbation']} | {r['method']} | {r['trials_per_task']} | {_pct(r['task_success'])} "
-            f"{_ci(r['task_ci95'])} | {_pct(r['unperturbed_task_success'])} | {drop} | "
-            f"{r['perturbed_trials'] or '-'} | {rec} |"
-        )
-    if report["other"]:
-        lines += ["", "## Other rows", "", *_header("Row")]
-        for label, rep in report["other"].items():
-            lines.append(f"| {label} | {_trials(rep)} | " + " | ".join(_family_cells(rep)) + " |")
-    lines += ["", "## Claims and targets, as measured", "", "| claim | measured | verdict |", "|---|---|---|"]
-    lines += [_claim_line(c) for c in report["claims"]]
     rows = {
         **{f"Tab.2 {k}": v for k, v in report["tab2"].items()},
         **{f"Tab.3 {k}": v for k, v in report["tab3"].items()},
