@@ -56,6 +56,10 @@ class PolicyPlanner:
 # Skill executors
 # ------------------------------------------------------------------------------------------------
 class SkillExecutor(Protocol):
+    # Whether ``action`` reads ``obs``: a fresh frame is rendered after every primitive only for an executor
+    # that does (or for a logger); otherwise once, after the step, for the planner.
+    needs_observation: bool
+
     def action(self, episode: Episode, ctx: SkillContext, k: int, obs: Observation) -> np.ndarray | None: ...
 
 
@@ -63,6 +67,7 @@ class OracleSkills:
     """The scripted skills (the flawless executor of the plan success rate)."""
 
     name = "oracle"
+    needs_observation = False  # scripted from the world state
 
     def action(self, episode: Episode, ctx: SkillContext, k: int, obs: Observation) -> np.ndarray | None:
         return oracle_action(episode.world, ctx, k)
@@ -70,6 +75,8 @@ class OracleSkills:
 
 class PolicySkills:
     """A trained ``erra_fine`` policy: one call per primitive, on the current observation."""
+
+    needs_observation = True
 
     def __init__(self, policy, name: str = "erra_fine"):
         self.policy = policy
@@ -97,16 +104,25 @@ class TrialResult:
 def _execute_step(
     episode: Episode, fine: SkillExecutor, text: str, obs: Observation, logger=None
 ) -> Observation:
-    """Runs one action-language step: its fixed number of primitives, each on a fresh observation."""
+    """Runs one action-language step: its fixed number of primitives, each on a fresh observation if the
+    executor reads one; returns the observation after the step.
+
+    A frame's sensor noise depends on the seed and the physics-step count alone (``Episode.observe``), so the
+    frame after the step is the same whether or not the frames in between were rendered.
+    """
     ctx = start_skill(episode.world, text)
+    every_primitive = fine.needs_observation or logger is not None
 
     def after(p: ExecutedPrimitive) -> None:
         nonlocal obs
-        obs = episode.observe()
+        if every_primitive:
+            obs = episode.observe()
         if logger is not None:
             logger.primitive(p.k, p.action, p.result, obs)
 
-    run_primitives(ctx, lambda k: fine.action(episode, ctx, k, obs), episode.execute, after)
+    done = run_primitives(ctx, lambda k: fine.action(episode, ctx, k, obs), episode.execute, after)
+    if done and not every_primitive:
+        obs = episode.observe()
     return obs
 
 

@@ -50,6 +50,39 @@ def test_infer_all_with_wrong_first_step_fails(world):
     assert r.plan_correct and r.success
 
 
+class FramesSeen(OraclePlanner):
+    """The oracle's steps, keeping the frames the planner was shown."""
+
+    def __init__(self):
+        self.frames = []
+
+    def next_step(self, episode, instruction, obs):
+        self.frames.append((obs.depth_m.copy(), obs.tactile))
+        return super().next_step(episode, instruction, obs)
+
+
+class ReadsFrames(OracleSkills):
+    needs_observation = True  # as a learned motor policy: a frame after every primitive
+
+
+def test_oracle_skills_render_once_per_step_and_the_planner_sees_the_same_frames(world, monkeypatch):
+    renders = []
+    observe = Episode.observe
+    monkeypatch.setattr(Episode, "observe", lambda self: renders.append(1) or observe(self))
+    seen = {}
+    for executor in (OracleSkills(), ReadsFrames()):
+        renders.clear()
+        ep, planner = Episode(world, "put_into_drawer", 2), FramesSeen()
+        r = ErraAgent(planner, executor).run(ep, ep.instruction)
+        seen[executor.needs_observation] = (planner.frames, r.steps, r.success, ep.primitives, len(renders))
+    (f_once, steps, ok, prims, n_once), (f_every, steps2, ok2, prims2, n_every) = seen[False], seen[True]
+    assert ok and ok2 and steps == steps2 and prims == prims2
+    assert len(f_once) == len(f_every) == len(steps)
+    for (d1, t1), (d2, t2) in zip(f_once, f_every, strict=True):
+        assert t1 == t2 and (d1 == d2).all()  # noisy frames, identical: the noise is seeded by the step count
+    assert n_once == len(steps) and n_every == prims + 1  # one per decision vs one per primitive
+
+
 SLIP_SEED = 5
 
 
