@@ -10,11 +10,18 @@ paper's Infer-all runs ERRA's motor skills). The trainings of all members share 
 evaluations (their main run and their ``evaluate.extra`` runs) into the paper's Tab. 2 / Tab. 3 and the
 perturbation table (``erra_hub.eval.paper``) and writes ``outputs/<suite>/report/`` plus an
 ``erra-eval compare`` of all rows.
+
+``members=[...]`` (``erra-run SUITE --member NAME``) runs the shared generation and only those members'
+stages, and no report: members can run as separate jobs (one per cluster node on a shared file system, or
+one member's evaluation while the others still train). Every stage runs under a lock file next to its done
+marker, so two runs that reach the same stage do it once: the second waits, then finds it done.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import fcntl
 import json
 import re
 from concurrent.futures import ThreadPoolExecutor
@@ -144,8 +151,36 @@ def _check_suite_targets(suite: Suite) -> None:
             raise ValueError(f"target {key!r}: {e}") from None
 
 
+@contextlib.contextmanager
+def stage_lock(runner: RecipeRunner, stage: str):
+    """Holds ``<out>/.stages/<stage>.lock`` (an exclusive ``flock``, released if the process dies)."""
+    path = runner.out / ".stages" / f"{stage}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _run_once(runner: RecipeRunner, stage: str) -> bool:
+    """Runs ``stage`` unless it is done (checked under its lock); returns whether it ran."""
+    with stage_lock(runner, stage):
+        if runner.is_done(stage):
+            return False
+        runner._timed(stage)
+        return True
+
+
 class SuiteRunner:
-    def __init__(self, suite: Suite, out: Path | None = None):
+    def __init__(self, suite: Suite, out: Path | None = None, members: list[str] | None = None):
+        unknown = sorted(set(members or ()) - set(suite.members))
+        if unknown:
+            raise ValueError(
+                f"--member {', '.join(unknown)}: the suite's members are {', '.join(suite.members)}"
+            )
+        self.selected = [m for m in suite.members if m in members] if members else list(suite.members)
         self.s = suite
         self.out = Path(out) if out is not None else Path("outputs") / suite.name
         # The shared data and its generate marker live at the suite's top level.
@@ -172,6 +207,9 @@ class SuiteRunner:
     # -- driver ------------------------------------------------------------------------------------
     def run(self, start: str = STAGES[0], stop: str = STAGES[-1]) -> dict | None:
         chosen = chosen_stages(start, stop)
+        partial = len(self.selected) < len(self.s.members)
+        if partial:  # the tables need every member: the run without --member writes them
+            chosen = tuple(s for s in chosen if s != "report")
         self.out.mkdir(parents=True, exist_ok=True)
         suite_json = {**asdict(self.s), "members": {m: asdict(r) for m, r in self.s.members.items()}}
         (self.out / "suite.json").write_text(json.dumps(suite_json, indent=2))
@@ -191,8 +229,10 @@ class SuiteRunner:
                     console.print(f"{head}: done earlier, skipped")
                     continue
                 console.print(f"[bold]{head}[/bold]")
-                self.data._timed("generate")
-                console.print(f"    generate finished in {self.data.times['generate']:.1f} s")
+                if _run_once(self.data, "generate"):
+                    console.print(f"    generate finished in {self.data.times['generate']:.1f} s")
+                else:
+                    console.print("    done meanwhile by another run")
             elif stage == "train_fine" and "train_coarse" in chosen:
                 step -= 1
                 continue  # trained in one pool with train_coarse (counted there)
@@ -206,19 +246,27 @@ class SuiteRunner:
                 console.print(f"[bold]{head}[/bold]")
                 result = self.stage_report()
             else:
-                for member, runner in self.members.items():
+                for member in self.selected:
+                    runner = self.members[member]
                     if runner.is_done(stage):
                         console.print(f"{head} {member}: done earlier, skipped")
                         continue
                     console.print(f"[bold]{head} {member}[/bold]")
-                    runner._timed(stage)
-                    console.print(f"    {member} {stage} finished in {runner.times[stage]:.1f} s")
+                    if _run_once(runner, stage):
+                        console.print(f"    {member} {stage} finished in {runner.times[stage]:.1f} s")
+                    else:
+                        console.print(f"    {member} {stage}: done meanwhile by another run")
+        if partial:
+            console.print(
+                f"ran members {', '.join(self.selected)} only: `erra-run` without --member writes the report"
+            )
         return result
 
     def _train(self, stages: list[str], console, head: str) -> None:
         """Every member's trainings in one pool; a reused motor policy is checked once the rest are done."""
         jobs, later = [], []
-        for member, runner in self.members.items():
+        for member in self.selected:
+            runner = self.members[member]
             for stage in stages:
                 if runner.is_done(stage):
                     console.print(f"{head} {member} {stage}: done earlier, skipped")
@@ -233,17 +281,20 @@ class SuiteRunner:
             )
         errors = []
         with ThreadPoolExecutor(max_workers=self.s.parallel_jobs) as pool:
-            futures = [(m, s, r, pool.submit(r._timed, s)) for m, r, s in jobs]
+            futures = [(m, s, r, pool.submit(_run_once, r, s)) for m, r, s in jobs]
             for member, stage, runner, fut in futures:
                 try:
-                    fut.result()
-                    console.print(f"    {member} {stage} finished in {runner.times[stage]:.1f} s")
+                    ran = fut.result()
+                    done = (
+                        f"finished in {runner.times[stage]:.1f} s" if ran else "done meanwhile by another run"
+                    )
+                    console.print(f"    {member} {stage} {done}")
                 except Exception as e:  # noqa: BLE001 - the other trainings finish and are reported first
                     errors.append(e)
         if errors:
             raise errors[0]
         for member, runner, stage in later:
-            runner._timed(stage)
+            _run_once(runner, stage)
             console.print(f"    {member} {stage}: reuses {runner.fine_model()}")
 
     # -- report ------------------------------------------------------------------------------------
@@ -314,10 +365,14 @@ class SuiteRunner:
         return union_seconds([m for _, m in self._markers()])
 
 
-def run_any(path: str | Path, out: Path | None, start: str, stop: str) -> Any:
+def run_any(
+    path: str | Path, out: Path | None, start: str, stop: str, members: list[str] | None = None
+) -> Any:
     """``erra-run``'s dispatch: a suite file (it has ``members``) or a single recipe."""
     from erra_hub.recipe import load_recipe
 
     if is_suite_file(path):
-        return SuiteRunner(load_suite(path), out).run(start, stop)
+        return SuiteRunner(load_suite(path), out, members).run(start, stop)
+    if members:
+        raise ValueError(f"--member selects members of a suite; {path} is a single recipe")
     return RecipeRunner(load_recipe(path), out).run(start, stop)

@@ -2,6 +2,7 @@
 
 erra-run recipes/quickstart.yaml [--from STAGE] [--to STAGE] [--out DIR]
 erra-run recipes/paper_cpu.yaml   # a suite: members sharing one generation, reported as the paper's tables
+erra-run recipes/paper_cpu.yaml --member erra --from push   # one member's stages only (no report)
 """
 
 from __future__ import annotations
@@ -20,9 +21,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from", dest="start", default=STAGES[0], choices=STAGES)
     ap.add_argument("--to", dest="stop", default=STAGES[-1], choices=STAGES)
     ap.add_argument("--out", type=Path, default=None, help="default: outputs/<recipe name>")
+    ap.add_argument(
+        "--member",
+        action="append",
+        default=None,
+        help="a suite's member to run (repeatable); the shared generation runs if needed, the report does not",
+    )
     a = ap.parse_args(argv)
     try:
-        run_any(a.recipe, a.out, a.start, a.stop)
+        run_any(a.recipe, a.out, a.start, a.stop, a.member)
     except ValueError as e:
         ap.error(str(e))
     except RuntimeError as e:

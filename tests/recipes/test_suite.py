@@ -160,6 +160,56 @@ def test_a_changed_member_reruns_only_that_member(fake_suite):
     assert Counter(fake.calls)["lerobot-train"] == 1 and Counter(fake.calls)["erra-eval"] == 3 + 2
 
 
+def test_one_member_runs_alone_and_the_full_run_then_skips_it(fake_suite, tmp_path):
+    fake, make = fake_suite
+    runner = SuiteRunner(make(SUITE).s, tmp_path / "out", members=["erra"])
+    assert runner.run() is None  # no report without every member
+    assert Counter(fake.calls) == Counter(
+        {"erra-generate": 1, "erra-train-coarse": 1, "lerobot-train": 1, "erra-push": 6, "erra-eval": 3}
+    )
+    assert not (tmp_path / "out" / "report").exists()
+    fake.calls.clear()
+    report = make(SUITE).run()  # the other members only; erra's stages are done
+    calls = Counter(fake.calls)
+    assert calls["erra-generate"] == 0 and calls["erra-train-coarse"] == 2 and calls["lerobot-train"] == 1
+    assert calls["erra-eval"] == 1 + 2 and set(report["tab2"]) == {"erra", "erra_no_touch", "infer_all"}
+    with pytest.raises(
+        ValueError, match="--member nobody: the suite's members are erra, no_touch, infer_all"
+    ):
+        SuiteRunner(make(SUITE).s, tmp_path / "out", members=["nobody"])
+
+
+def test_two_runs_reaching_one_stage_do_it_once(tmp_path):
+    """The stage lock: the second run waits for the first, then finds the stage done."""
+    import threading
+    import time
+
+    from erra_hub.suite import _run_once
+
+    class SlowStage:
+        out = tmp_path / "member"
+
+        def __init__(self):
+            self.runs = 0
+
+        def is_done(self, stage):
+            return (self.out / f"{stage}.done").exists()
+
+        def _timed(self, stage):
+            self.runs += 1
+            time.sleep(0.3)
+            (self.out / f"{stage}.done").write_text("ok")
+
+    runner = SlowStage()
+    ran = []
+    threads = [threading.Thread(target=lambda: ran.append(_run_once(runner, "evaluate"))) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert runner.runs == 1 and sorted(ran) == [False, True]
+
+
 @pytest.mark.parametrize(
     "edit, match",
     [
