@@ -225,14 +225,7 @@ class SuiteRunner:
             step += 1
             head = f"[{step}/{len(chosen)}] {stage}"
             if stage == "generate":
-                if self.data.is_done("generate"):
-                    console.print(f"{head}: done earlier, skipped")
-                    continue
-                console.print(f"[bold]{head}[/bold]")
-                if _run_once(self.data, "generate"):
-                    console.print(f"    generate finished in {self.data.times['generate']:.1f} s")
-                else:
-                    console.print("    done meanwhile by another run")
+                self._one(console, head, None, self.data, stage)
             elif stage == "train_fine" and "train_coarse" in chosen:
                 step -= 1
                 continue  # trained in one pool with train_coarse (counted there)
@@ -247,20 +240,25 @@ class SuiteRunner:
                 result = self.stage_report()
             else:
                 for member in self.selected:
-                    runner = self.members[member]
-                    if runner.is_done(stage):
-                        console.print(f"{head} {member}: done earlier, skipped")
-                        continue
-                    console.print(f"[bold]{head} {member}[/bold]")
-                    if _run_once(runner, stage):
-                        console.print(f"    {member} {stage} finished in {runner.times[stage]:.1f} s")
-                    else:
-                        console.print(f"    {member} {stage}: done meanwhile by another run")
+                    self._one(console, head, member, self.members[member], stage)
         if partial:
             console.print(
                 f"ran members {', '.join(self.selected)} only: `erra-run` without --member writes the report"
             )
         return result
+
+    @staticmethod
+    def _one(console, head: str, member: str | None, runner: RecipeRunner, stage: str) -> None:
+        """One stage of one runner (the shared data's when ``member`` is None): skipped if done, else run once."""
+        who = f" {member}" if member else ""
+        if runner.is_done(stage):
+            console.print(f"{head}{who}: done earlier, skipped")
+            return
+        console.print(f"[bold]{head}{who}[/bold]")
+        if _run_once(runner, stage):
+            console.print(f"   {who} {stage} finished in {runner.times[stage]:.1f} s")
+        else:
+            console.print(f"   {who} {stage}: done meanwhile by another run")
 
     def _train(self, stages: list[str], console, head: str) -> None:
         """Every member's trainings in one pool; a reused motor policy is checked once the rest are done."""

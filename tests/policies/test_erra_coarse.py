@@ -27,6 +27,7 @@ from erra_hub.policies.erra_coarse.tokenization_erra_coarse import (
     build_tiny_tokenizer,
     canonical_text,
 )
+from erra_hub.policies.loading import load_coarse_with_preprocessor
 
 
 @pytest.fixture(scope="module")
@@ -626,12 +627,6 @@ def test_missing_label_for_infer_all_is_a_clear_error():
 # ---------------------------------------------------------------------------------------- lerobot-train
 
 
-def load_checkpoint(path):
-    from erra_hub.policies.loading import load_coarse_with_preprocessor
-
-    return load_coarse_with_preprocessor(path)
-
-
 def test_lerobot_train_cli_writes_a_loadable_checkpoint(coarse_dataset_root, tmp_path, monkeypatch):
     """The issue's command, through lerobot-train's own entry point (draccus CLI + plugin discovery)."""
     from lerobot.scripts.lerobot_train import train
@@ -658,7 +653,7 @@ def test_lerobot_train_cli_writes_a_loadable_checkpoint(coarse_dataset_root, tmp
     monkeypatch.setattr(sys, "argv", argv)
     train()
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
-    policy, pre, _ = load_checkpoint(ckpt)
+    policy, pre, _ = load_coarse_with_preprocessor(ckpt)
     assert policy.config.backbone == "tiny" and sorted(policy.config.input_features) == sorted(INPUTS)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -704,4 +699,4 @@ def test_erra_train_coarse_defaults(coarse_dataset_root, tmp_path, monkeypatch):
     ]
     frames = sum(int(lengths[i]) for i in train_episodes)
     assert train_cfg["steps"] == -(-frames // 16)
-    load_checkpoint(out / "checkpoints" / "last" / "pretrained_model")
+    load_coarse_with_preprocessor(out / "checkpoints" / "last" / "pretrained_model")
