@@ -376,6 +376,26 @@ class RecipeRunner:
     def _run(self, cmd: list[str], log: Path, env: dict | None = None) -> None:
         run_logged(cmd, log, env)
 
+    def _lerobot_train(self, cmd: list[str], out: Path, log: Path, key: str) -> None:
+        """Runs a ``lerobot-train`` command (or ``erra-train-coarse``) into ``out``, resuming an interrupted run.
+
+        An interrupted run of the same settings and data (``key``) continues from its
+        last checkpoint with LeRobot's own ``--config_path=<last>/train_config.json --resume=true`` (the data
+        order, optimizer and scheduler resume with it), so a training longer than a session loses at most
+        ``save_freq`` steps. Any other folder there (other settings or data, or no checkpoint yet) is removed
+        and the run starts over: lerobot-train refuses an existing output dir.
+        """
+        key_file = out.parent / f".{out.name}.key"  # beside `out`: lerobot-train must create `out` itself
+        last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        if _read(key_file) == key and last.exists():
+            plugin = [a for a in cmd if a.startswith("--policy.discover_packages_path=")]
+            cmd = [cmd[0], *plugin, f"--config_path={last}", "--resume=true"]
+        elif out.exists():
+            shutil.rmtree(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        key_file.write_text(key)
+        self._run(cmd, log)
+
     # -- stages ------------------------------------------------------------------------------------
     def stage_generate(self) -> None:
         g = self.r.generate
@@ -404,9 +424,8 @@ class RecipeRunner:
             f"--output_dir={out}",
             *cli_flags(self.r.train_coarse.args),
         ]
-        if out.exists():  # an interrupted training run: lerobot-train refuses an existing dir, start over
-            shutil.rmtree(out)
-        self._run(cmd, self.out / "logs" / "train_coarse.log")
+        key = _key({"cmd": cmd, "pairs": self._ledger_sha256(self.coarse_data())})
+        self._lerobot_train(cmd, out, self.out / "logs" / "train_coarse.log", key)
 
     def stage_train_fine(self) -> None:
         t = self.r.train_fine
@@ -420,8 +439,6 @@ class RecipeRunner:
             init = out / "checkpoints" / "last" / "pretrained_model"
         bc_key = _key({"bc_args": t.bc_args, "rollouts": self._ledger_sha256(self.rollouts_data())})
         if t.bc_args and _read(out / "bc.done") != bc_key:
-            if out.exists():  # an interrupted BC run, or one with other settings or data: start it over
-                shutil.rmtree(out)
             cmd = [
                 console_script("lerobot-train"),
                 "--policy.discover_packages_path=erra_hub.policies",
@@ -431,7 +448,7 @@ class RecipeRunner:
                 f"--output_dir={out}",
                 *cli_flags(t.bc_args),  # depth in mm, as stored: the policy's preprocessor converts it
             ]
-            self._run(cmd, self.out / "logs" / "train_fine_bc.log")
+            self._lerobot_train(cmd, out, self.out / "logs" / "train_fine_bc.log", bc_key)
             (out / "bc.done").write_text(bc_key)
         if t.dagger_args:
             out = self.out / "train_fine" / "dagger"

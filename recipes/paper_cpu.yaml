@@ -30,7 +30,7 @@ members:
         policy.device: cpu
         batch_size: 32
         steps: 5000
-        save_freq: 5000
+        save_freq: 1000  # a checkpoint every 1,000 steps: an interrupted training resumes from the last
         log_freq: 200
         num_workers: 1
     train_fine:
@@ -41,7 +41,7 @@ members:
         policy.push_to_hub: false
         batch_size: 32
         steps: 6000
-        save_freq: 2000
+        save_freq: 1000
         log_freq: 200
         num_workers: 1
       dagger_args: &dagger

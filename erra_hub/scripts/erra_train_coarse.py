@@ -63,8 +63,8 @@ def apply_erra_defaults(cfg, argv: list[str]) -> None:
 
     from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
 
-    if not isinstance(cfg.policy, ErraCoarseConfig):
-        return
+    if not isinstance(cfg.policy, ErraCoarseConfig) or cfg.resume:
+        return  # a resumed run's saved config already holds them (its steps, episodes and units)
     cfg.policy.depth_unit = cfg.dataset.depth_output_unit
     if not _given("--dataset.use_imagenet_stats", argv):
         cfg.dataset.use_imagenet_stats = False

@@ -700,3 +700,52 @@ def test_erra_train_coarse_defaults(coarse_dataset_root, tmp_path, monkeypatch):
     frames = sum(int(lengths[i]) for i in train_episodes)
     assert train_cfg["steps"] == -(-frames // 16)
     load_coarse_with_preprocessor(out / "checkpoints" / "last" / "pretrained_model")
+
+
+def test_erra_train_coarse_resumes_an_interrupted_run(coarse_dataset_root, tmp_path, monkeypatch):
+    """The recipe's resume (``--config_path=<last>/train_config.json --resume=true``) finishes the saved run:
+    its steps are the checkpoint's, not re-derived from epochs, and the weights equal an uninterrupted run's."""
+    import os
+
+    from safetensors.torch import load_file
+
+    from erra_hub.scripts import erra_train_coarse
+
+    def run(out, *extra):
+        argv = [
+            "erra-train-coarse",
+            "--dataset.repo_id=local/erra-coarse-synthetic",
+            f"--dataset.root={coarse_dataset_root}",
+            f"--output_dir={out}",
+            "--batch_size=4",
+            "--steps=3",
+            "--save_freq=2",
+            "--policy.backbone=tiny",
+            "--policy.image_encoder=tiny",
+            "--policy.device=cpu",
+            "--num_workers=0",
+            *extra,
+        ]
+        monkeypatch.setattr(sys, "argv", argv)
+        erra_train_coarse.main()
+
+    run(tmp_path / "whole")
+    out = tmp_path / "cut"
+    run(out)
+    # As if the process had died after the step-2 checkpoint: the step-3 one never written.
+    import shutil
+
+    shutil.rmtree(out / "checkpoints" / "000003")
+    (out / "checkpoints" / "last").unlink()
+    os.symlink("000002", out / "checkpoints" / "last")
+    last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    monkeypatch.setattr(sys, "argv", ["erra-train-coarse", f"--config_path={last}", "--resume=true"])
+    erra_train_coarse.main()
+    assert json.loads(last.read_text())["steps"] == 3
+    assert (out / "checkpoints" / "last").resolve().name == "000003"
+    resumed = load_file(out / "checkpoints" / "000003" / "pretrained_model" / "model.safetensors")
+    whole = load_file(
+        tmp_path / "whole" / "checkpoints" / "000003" / "pretrained_model" / "model.safetensors"
+    )
+    assert resumed.keys() == whole.keys()
+    assert all(torch.equal(resumed[k], whole[k]) for k in whole)

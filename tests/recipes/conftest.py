@@ -2,6 +2,7 @@
 training); the bookkeeping around them is real."""
 
 import json
+from pathlib import Path
 
 import pytest
 import yaml
@@ -19,19 +20,30 @@ class FakeCommands:
     def __init__(self, hub):
         self.hub = hub
         self.calls: list[str] = []
+        self.commands: list[list[str]] = []
+        self.kill_after_checkpoint: set[str] = set()  # trainings that die once, after writing a checkpoint
 
     @staticmethod
     def _flags(cmd):
         return dict(a[2:].split("=", 1) for a in cmd[1:] if a.startswith("--") and "=" in a)
 
     def _model(self, out, cmd, data_root=None, policy_type="erra_fine"):
+        self._write_model(out, cmd, data_root, policy_type)
+        name = Path(cmd[0]).name
+        if name in self.kill_after_checkpoint:
+            self.kill_after_checkpoint.discard(name)
+            raise RuntimeError(f"{name} was killed")
+
+    def _write_model(self, out, cmd, data_root, policy_type):
         import hashlib
         from pathlib import Path
 
         from erra_hub.datasets.spec import LEDGER_FILE
 
         folder = Path(out) / "checkpoints" / "last" / "pretrained_model"
-        folder.mkdir(parents=True)
+        resumed = "config_path" in self._flags(cmd)  # lerobot-train --config_path=<folder>/... --resume=true
+        folder.mkdir(parents=True, exist_ok=resumed)
+        (folder / "train_config.json").write_text(json.dumps({"argv": cmd[1:]}))
         ledger = (Path(data_root) / LEDGER_FILE).read_text() if data_root else ""
         flags = self._flags(cmd)
         config = {
@@ -51,6 +63,10 @@ class FakeCommands:
 
         name, f = Path(cmd[0]).name, self._flags(cmd)
         self.calls.append(name)
+        self.commands.append(cmd)
+        if "config_path" in f:  # a resumed training: it writes where its checkpoint lies
+            f["output_dir"] = str(Path(f["config_path"]).parents[3])
+            f["dataset.root"] = None
         if name == "erra-generate":
             for kind in ("erra-coarse-pairs", "erra-rollouts"):
                 root = Path(f["root"]) / kind

@@ -307,3 +307,36 @@ def test_dagger_rounds_start_from_the_bc_policy_and_ship_their_last_policy(fake_
     fake.calls.clear()
     make(recipe).run()
     assert fake.calls == []  # nothing changed: DAgger is not rerun
+
+
+@pytest.mark.parametrize("script", ["erra-train-coarse", "lerobot-train"])
+def test_an_interrupted_training_resumes_from_its_last_checkpoint(fake_recipe, tmp_path, script):
+    fake, make = fake_recipe
+    recipe = {**MICRO, "parallel_training": False}
+    out = tmp_path / "out" / ("train_coarse" if script == "erra-train-coarse" else "train_fine/bc")
+    last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    fake.kill_after_checkpoint = {script}
+    with pytest.raises(RuntimeError, match="killed"):
+        make(recipe).run()
+    fake.commands.clear()
+    make(recipe).run()
+    trainings = [c for c in fake.commands if c[0].endswith(script)]
+    assert len(trainings) == 1 and trainings[0][1:] == [
+        *(["--policy.discover_packages_path=erra_hub.policies"] if script == "lerobot-train" else []),
+        f"--config_path={last}",
+        "--resume=true",
+    ]
+    assert "erra-eval" in {c[0].rsplit("/", 1)[-1] for c in fake.commands}  # and the recipe goes on
+
+    # Killed again, then the settings change: the old run is not resumed but removed and started over.
+    side = "train_coarse" if script == "erra-train-coarse" else "train_fine"
+    steps = {**recipe, side: {k: {**v, "steps": 4} for k, v in recipe[side].items()}}
+    fake.kill_after_checkpoint = {script}
+    with pytest.raises(RuntimeError, match="killed"):
+        make({**recipe, side: {k: {**v, "steps": 5} for k, v in recipe[side].items()}}).run()
+    (out / "checkpoints" / "last" / "pretrained_model" / "stale").write_text("from the killed run")
+    fake.commands.clear()
+    make(steps).run()
+    (training,) = [c for c in fake.commands if c[0].endswith(script)]
+    assert "--resume=true" not in training and "--steps=4" in training
+    assert not (out / "checkpoints" / "last" / "pretrained_model" / "stale").exists()
