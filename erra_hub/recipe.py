@@ -212,7 +212,9 @@ def union_seconds(markers: list[Path]) -> float:
     for m in markers:
         if m.exists():
             d = json.loads(m.read_text())
-            if "started" in d:
+            if "spans" in d:  # every attempt of the stage (an interrupted one resumed later)
+                spans.extend(tuple(span) for span in d["spans"])
+            elif "started" in d:
                 spans.append((d["started"], d["ended"]))
             else:  # a marker written before start/end times were recorded
                 total += d.get("seconds", 0.0)
@@ -364,12 +366,22 @@ class RecipeRunner:
                 return False
         return True
 
-    def _mark(self, stage: str, seconds: float, started: float) -> None:
+    def _mark(self, stage: str, seconds: float, started: float, earlier: list | None = None) -> None:
+        """The done marker: the digest, and the stage's seconds, killed and resumed attempts included."""
         m = self._marker(stage)
         m.parent.mkdir(parents=True, exist_ok=True)
+        earlier = earlier or []
+        ended = time.time()
         m.write_text(
             json.dumps(
-                {"digest": self._digest(stage), "seconds": seconds, "started": started, "ended": time.time()}
+                {
+                    "digest": self._digest(stage),
+                    "seconds": seconds + sum(b - a for a, b in earlier),
+                    "started": started,
+                    "ended": ended,
+                    "attempts": 1 + len(earlier),
+                    "spans": [*earlier, [started, ended]],
+                }
             )
         )
 
@@ -666,7 +678,33 @@ class RecipeRunner:
 
     def _timed(self, stage: str):
         t0, started = time.perf_counter(), time.time()
+        earlier = self._interrupted_spans(stage)
+        attempt = self._attempt_file(stage)
+        attempt.parent.mkdir(parents=True, exist_ok=True)
+        attempt.write_text(
+            json.dumps({"digest": self._digest(stage), "started": started, "earlier": earlier})
+        )
         result = getattr(self, f"stage_{stage}")()
         self.times[stage] = time.perf_counter() - t0
-        self._mark(stage, self.times[stage], started)
+        self._mark(stage, self.times[stage], started, earlier)
+        attempt.unlink()
         return result
+
+    def _attempt_file(self, stage: str) -> Path:
+        return self._marker(stage).with_suffix(".attempt")
+
+    def _interrupted_spans(self, stage: str) -> list[list[float]]:
+        """The [start, end] wall times of this stage's earlier attempts with today's settings and inputs that
+        were killed before they finished (their work is resumed, so their time is part of the stage's cost).
+
+        An attempt's end is the last write to this run's logs after its start: a killed process writes no end.
+        """
+        path = self._attempt_file(stage)
+        if not path.exists():
+            return []
+        attempt = json.loads(path.read_text())
+        if attempt.get("digest") != self._digest(stage):
+            return []  # work for other settings or inputs: not part of this result's cost
+        logs = [f.stat().st_mtime for f in (self.out / "logs").glob("*") if f.is_file()]
+        end = max([attempt["started"], *logs])
+        return [*attempt.get("earlier", []), [attempt["started"], end]]

@@ -63,6 +63,9 @@ class FakeCommands:
 
         name, f = Path(cmd[0]).name, self._flags(cmd)
         self.calls.append(name)
+        Path(log).parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "a") as out:  # as run_logged does
+            out.write(f"$ {' '.join(cmd)}\n")
         self.commands.append(cmd)
         if "config_path" in f:  # a resumed training: it writes where its checkpoint lies
             f["output_dir"] = str(Path(f["config_path"]).parents[3])

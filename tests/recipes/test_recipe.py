@@ -318,8 +318,21 @@ def test_an_interrupted_training_resumes_from_its_last_checkpoint(fake_recipe, t
     fake.kill_after_checkpoint = {script}
     with pytest.raises(RuntimeError, match="killed"):
         make(recipe).run()
+    stage = "train_coarse" if script == "erra-train-coarse" else "train_fine"
+    attempt = tmp_path / "out" / ".stages" / f"{stage}.attempt"
+    killed = json.loads(attempt.read_text())
+    log = tmp_path / "out" / "logs" / ("train_coarse.log" if stage == "train_coarse" else "train_fine_bc.log")
+    last_line = log.stat().st_mtime
     fake.commands.clear()
     make(recipe).run()
+    # The stage's time counts the killed attempt too: a resumed stage is not cheaper than an unbroken one.
+    marker = json.loads((tmp_path / "out" / ".stages" / f"{stage}.done").read_text())
+    assert marker["attempts"] == 2 and marker["spans"][0] == [
+        killed["started"],
+        last_line,
+    ]  # its last log line
+    assert marker["seconds"] == pytest.approx(sum(b - a for a, b in marker["spans"]), abs=0.05)
+    assert not attempt.exists()
     trainings = [c for c in fake.commands if c[0].endswith(script)]
     assert len(trainings) == 1 and trainings[0][1:] == [
         *(["--policy.discover_packages_path=erra_hub.policies"] if script == "lerobot-train" else []),
@@ -340,3 +353,16 @@ def test_an_interrupted_training_resumes_from_its_last_checkpoint(fake_recipe, t
     (training,) = [c for c in fake.commands if c[0].endswith(script)]
     assert "--resume=true" not in training and "--steps=4" in training
     assert not (out / "checkpoints" / "last" / "pretrained_model" / "stale").exists()
+    marker = json.loads((tmp_path / "out" / ".stages" / f"{stage}.done").read_text())
+    assert marker["attempts"] == 1  # the killed attempt had other settings: not this result's cost
+
+
+def test_busy_seconds_count_every_attempt_and_overlaps_once(tmp_path):
+    from erra_hub.recipe import union_seconds
+
+    a, b, old = tmp_path / "a.done", tmp_path / "b.done", tmp_path / "old.done"
+    a.write_text(json.dumps({"spans": [[0.0, 10.0], [20.0, 30.0]], "started": 20.0, "ended": 30.0}))
+    b.write_text(json.dumps({"started": 5.0, "ended": 25.0}))  # beside both of a's attempts
+    old.write_text(json.dumps({"seconds": 7.0}))  # a marker from before start and end times
+    assert union_seconds([a, b, old, tmp_path / "missing.done"]) == 30.0 + 7.0
+    assert union_seconds([a]) == 20.0
