@@ -12,6 +12,7 @@ import os
 import platform
 import re
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -101,13 +102,50 @@ def run_logged(cmd: list[str], log: Path, env: dict | None = None) -> None:
             env={**os.environ, **threads, **(env or {})},
         )
         echo = ProgressEcho(log.stem)
-        for line in proc.stdout:
-            f.write(line)
-            echo(line)
-        f.flush()
+        try:
+            for line in proc.stdout:
+                f.write(line)
+                echo(line)
+        except BaseException:  # interrupted (or killed by a signal turned into an exception): stop it too
+            stop_process(proc)
+            raise
+        finally:
+            f.flush()
         proc.wait()
     if proc.returncode != 0:
         tail = "\n".join(log.read_text().splitlines()[-25:])
         raise RuntimeError(
             f"command failed (exit {proc.returncode}): {shlex.join(cmd)}\n--- {log} (tail) ---\n{tail}"
         )
+
+
+def stop_process(proc: subprocess.Popen, grace_s: float = 30.0) -> None:
+    """Stops a child the way Ctrl-C would (SIGINT: it saves what it can and stops its own workers), then
+    SIGTERM, then SIGKILL, each after ``grace_s`` seconds. A run interrupted in our process would otherwise
+    leave the command running on its own (only a terminal's Ctrl-C reaches the whole process group)."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            return
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def stop_pool(pool) -> None:
+    """Stops a ``ProcessPoolExecutor``'s workers now (an interrupt or a failure in the caller).
+
+    Cancelling its futures is not enough: a worker finishes the call it is running, then the calls already
+    queued to it, and both ``shutdown(wait=True)`` and the interpreter's exit wait for all of that.
+    """
+    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+        return
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # 3.12 / 3.13: no public API
+    pool.shutdown(wait=False, cancel_futures=True)  # (it forgets its processes: read them first)
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        proc.join(timeout=10)

@@ -272,6 +272,10 @@ class DaggerRun:
                         finished += 1
                         if kind == "error":
                             errors.append(msg)
+            except BaseException:  # an interrupt: stop the workers now (their parts are replayed on --resume)
+                for p in procs:
+                    p.terminate()
+                raise
             finally:
                 for p in procs:
                     p.join()

@@ -168,3 +168,35 @@ def test_a_training_killed_after_a_checkpoint_resumes_from_it(tmp_path, init, ro
     log = (out / "logs" / "round_01_train.log").read_text()
     assert "--resume=true" in log and "--config_path=" in log
     assert {p: p.stat().st_mtime_ns for p in parts} == parts  # the collected frames were not replayed
+
+
+def test_an_interrupted_collection_stops_its_workers_then_resumes(tmp_path, init, rollouts):
+    """Ctrl-C (or erra-run stopped) during a round's collection: the workers stop at once, not after their
+    whole parts; --resume replays those parts from the same seeds and finishes the round."""
+    import signal
+
+    import psutil
+
+    out = tmp_path / "run"
+    cfg = config(out, init, rollouts, episodes_per_round=20, workers=2)
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 8.0)  # the workers are up and playing their first episodes
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_dagger(cfg)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    workers = [c for c in psutil.Process().children(recursive=True) if "spawn_main" in " ".join(c.cmdline())]
+    assert not [w for w in workers if w.status() != psutil.STATUS_ZOMBIE]
+    parts = out / "rounds" / "round_01" / "parts"
+    assert not list(parts.glob("*/part.json"))  # stopped inside their parts: nothing committed
+    result = run_dagger(config(out, init, rollouts, episodes_per_round=20, workers=2, resume=True))
+    (round_1,) = result.rounds
+    assert round_1["collect"]["episodes"] == 20
+    stats = json.loads((out / "rounds" / "round_01" / "collect.json").read_text())
+    assert stats["per_skill"]["all"]["n"] == 20  # every episode once: none lost, none twice

@@ -24,6 +24,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from erra_hub.commands import stop_pool
 from erra_hub.core.seeds import SEED_SPLITS
 from erra_hub.datasets.features import COARSE
 from erra_hub.datasets.spec import (
@@ -361,8 +362,8 @@ def _run_parts(
             for fut in done:
                 ledgers.append(fut.result())  # re-raises a worker's error or BrokenProcessPool
         drain()
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+    except BaseException:  # an interrupt or a failed part: the parts being written stay .tmp- (resume)
+        stop_pool(pool)
         raise
     pool.shutdown(wait=True)
     return ledgers, max((led.get("peak_rss_mb", 0.0) for led in ledgers), default=0.0)

@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
+from erra_hub.commands import stop_pool
 from erra_hub.core.seeds import episode_seed
 from erra_hub.eval.instructions import INSTRUCTION_SPLITS, InstructionFile
 from erra_hub.eval.perturbations import PERTURBATIONS, HumanAdd
@@ -384,9 +385,10 @@ def _run_pool(cfg: EvalConfig, todo: list[tuple[str, int]], record) -> None:
     attempts: dict[tuple[str, int], int] = {}
     pending = list(todo)
     while pending:
-        with ProcessPoolExecutor(
+        pool = ProcessPoolExecutor(
             cfg.workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(cfg,)
-        ) as pool:
+        )
+        try:
             futures = {pool.submit(_safe_trial, it): it for it in pending}
             pending = []
             recorded: set = set()
@@ -409,3 +411,7 @@ def _run_pool(cfg: EvalConfig, todo: list[tuple[str, int]], record) -> None:
                         record(_failed_row(it, "worker crashed twice"))
                     else:
                         pending.append(it)
+        except BaseException:  # an interrupt: stop the workers now; the recorded trials stay for --resume
+            stop_pool(pool)
+            raise
+        pool.shutdown(wait=True)

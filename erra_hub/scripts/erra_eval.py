@@ -95,6 +95,13 @@ def main(argv: list[str] | None = None) -> int:
         report = evaluate(cfg)
     except ValueError as e:
         ap.error(str(e))
+    except KeyboardInterrupt:
+        print(
+            f"erra-eval: interrupted; the finished trials are kept under {cfg.out}: rerun the same command to "
+            "resume",
+            file=sys.stderr,
+        )
+        return 130
     if report is None:  # a shard: no report until the merge
         return 0
     print((Path(cfg.out) / "report.md").read_text())

@@ -50,6 +50,11 @@ def assert_complete(root, tasks: list[str], seeds: list[int], repo=REPO):
     return ds
 
 
+def sigint_default() -> None:
+    """In the child: SIGINT as in a terminal (a shell's background jobs, CI's maybe, inherit it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def python_env() -> dict:
     env = dict(os.environ, HF_HUB_OFFLINE="1", PYTHONUNBUFFERED="1")
     env.pop("PYTEST_CURRENT_TEST", None)
@@ -92,6 +97,45 @@ def test_killed_worker_then_resume(tmp_path):
     assert 1 <= len(committed) < 4
     assert run_cli(*args(root, ",".join(tasks)), "--workers", "1", "--resume") == 0
     assert_complete(root, tasks, [0, 2])
+
+
+def test_sigint_to_the_main_process_stops_its_workers_then_resume(tmp_path):
+    """SIGINT to erra-generate alone (``kill -INT``, a scheduler, erra-run stopped): it exits 130 at once with
+    its workers stopped mid-part, not after they finish their parts and the queued ones; --resume completes."""
+    root = tmp_path / "ds"
+    tasks = ["grasp_knife", "clean_table"]
+    cmd = [sys.executable, "-m", "erra_hub.scripts.erra_generate", *args(root, ",".join(tasks), 4, 1)]
+    proc = subprocess.Popen(
+        [*cmd, "--workers", "2"],
+        env=python_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=sigint_default,
+    )
+    parts = root / WORK_DIR_NAME / "parts"
+    deadline = time.monotonic() + 240
+    workers = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        if parts.is_dir() and any(p.name.startswith("part-") for p in parts.iterdir()):
+            workers = [
+                c
+                for c in psutil.Process(proc.pid).children(recursive=True)
+                if "spawn_main" in " ".join(c.cmdline())
+            ]
+            os.kill(proc.pid, signal.SIGINT)
+            break
+        time.sleep(0.05)
+    out, err = proc.communicate(timeout=120)
+    assert len(workers) == 2, f"rc={proc.returncode}: {err[-2000:]}"
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted" in err
+    assert not [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
+    # The two parts being written were stopped (left as .tmp-, discarded on resume); none queued ran.
+    committed = sorted(p.name for p in parts.iterdir() if p.name.startswith("part-"))
+    assert 1 <= len(committed) <= 2, (committed, err[-3000:])
+    assert run_cli(*args(root, ",".join(tasks), 4, 1), "--workers", "1", "--resume") == 0
+    assert_complete(root, tasks, [0, 2, 4, 6])
 
 
 def test_kill_inside_save_episode_then_resume(tmp_path):

@@ -1,4 +1,5 @@
 import json
+import os
 
 import pytest
 
@@ -359,3 +360,47 @@ def test_a_shard_of_another_evaluation_or_out_of_range_is_refused(tmp_path):
     evaluate(EvalConfig(**base, num_shards=2, shard_index=0))
     with pytest.raises(ValueError, match="different evaluation run"):
         evaluate(EvalConfig(**{**base, "seed_start": 7}, num_shards=2, shard_index=1))
+
+
+def test_sigint_stops_the_workers_and_the_run_resumes(tmp_path):
+    """SIGINT to erra-eval alone (``kill -INT``, erra-run stopped): it exits 130 with its workers stopped,
+    instead of playing every submitted trial first; the same command then plays only the missing trials."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    out = tmp_path / "ev"
+    cmd = [sys.executable, "-m", "erra_hub.scripts.erra_eval", "--tasks", "clean_table"]
+    cmd += ["--trials-per-task", "12", "--workers", "2", "--out", str(out)]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    env.pop("PYTEST_CURRENT_TEST", None)
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    ledger = out / "trials.jsonl"
+    deadline, workers = time.monotonic() + 240, []
+    while time.monotonic() < deadline and proc.poll() is None:
+        if ledger.exists() and ledger.read_text().strip():
+            kids = psutil.Process(proc.pid).children(recursive=True)
+            workers = [c for c in kids if "spawn_main" in " ".join(c.cmdline())]
+            os.kill(proc.pid, signal.SIGINT)
+            break
+        time.sleep(0.05)
+    _, err = proc.communicate(timeout=120)
+    assert workers and proc.returncode == 130, err[-2000:]
+    assert "interrupted" in err
+    assert not [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
+    played = len(ledger.read_text().splitlines())
+    assert 1 <= played <= 4  # the trials being played when it stopped, at most; none of the queued ones
+    rerun = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    rows = [json.loads(line) for line in ledger.read_text().splitlines()]
+    assert len(rows) == 12 and len({(r["task_id"], r["seed"]) for r in rows}) == 12
