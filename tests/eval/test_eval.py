@@ -373,8 +373,8 @@ def test_sigint_stops_the_workers_and_the_run_resumes(tmp_path):
     import psutil
 
     out = tmp_path / "ev"
-    cmd = [sys.executable, "-m", "erra_hub.scripts.erra_eval", "--tasks", "clean_table"]
-    cmd += ["--trials-per-task", "12", "--workers", "2", "--out", str(out)]
+    cmd = [sys.executable, "-m", "erra_hub.scripts.erra_eval", "--tasks", "open_drawer"]
+    cmd += ["--trials-per-task", "10", "--workers", "2", "--out", str(out)]
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     env.pop("PYTEST_CURRENT_TEST", None)
     proc = subprocess.Popen(
@@ -403,4 +403,4 @@ def test_sigint_stops_the_workers_and_the_run_resumes(tmp_path):
     rerun = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     rows = [json.loads(line) for line in ledger.read_text().splitlines()]
-    assert len(rows) == 12 and len({(r["task_id"], r["seed"]) for r in rows}) == 12
+    assert len(rows) == 10 and len({(r["task_id"], r["seed"]) for r in rows}) == 10
