@@ -234,12 +234,25 @@ def _drawer_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
     return _retreat(world, not opening, yaw_rad=0.0)
 
 
+# Where a cut ends: the blade withdrawn towards the robot, at the travel height (x; y stays). Rising in place
+# left the hand and the knife over the cut object, between it and the camera (which looks from the far side
+# of the table): the halves' gap was hidden and the planner could not tell "cut" from "not cut yet"
+# (benchmarks/coarse_errors.py).
+CUT_WITHDRAW_X_M = 0.36
+
+
 def _cut_step_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
-    """Bring the held knife's blade down through the target (k = 0), lift (k = 1)."""
+    """Bring the held knife's blade down through the target (k = 0), then lift it and withdraw it towards the
+    robot (k = 1), off the line between the camera and the cut."""
     held = world.held_key()
     if k == 0 and ctx.target is not None and held is not None and world.objects[held].role == KNIFE:
         return _cut_action(world, held, ctx.target)
-    return _retreat(world, True)
+    up = _retreat(world, True)
+    if held is not None and world.objects[held].role == KNIFE:
+        y = world.action_point_xy()[1]
+        withdrawn = pose_to_action(CUT_WITHDRAW_X_M, y, Z_LEVELS[-1], world.robot.tcp_pose().yaw_rad, True)
+        up[0] = withdrawn[0]
+    return up
 
 
 # The scripted skill of each action-language template: (world, context, primitive index) -> action.

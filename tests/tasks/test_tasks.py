@@ -127,3 +127,30 @@ def test_an_indefinite_grasp_succeeds_on_any_object_of_its_kind_but_not_on_other
     named = start_skill(world, "Grasp an object")
     named.alternatives = ()  # a definite grasp of the oracle's target: holding another object fails
     assert not skill_succeeded(world, named)
+
+
+@pytest.mark.parametrize("task_id", ["cut_with_knife", "cut_object"])
+def test_after_a_cut_the_camera_sees_the_halves(world, task_id):
+    """The cut ends with the knife withdrawn towards the robot: the halves' gap is what tells the planner the
+    cut is done, and a hand left over them (between them and the camera) hid it."""
+    import torch
+
+    from erra_hub.core.actions import X_MIN, X_STEP, Y_MIN, Y_STEP
+    from erra_hub.policies.heightmap import CELLS_PER_BIN, HEIGHTMAP_UNIT_M, HeightmapProjector
+
+    for seed in (3, 5, 8):
+        ep = Episode(world, task_id, seed)
+        while not (step := ep.oracle_next_step()).startswith("Cut"):
+            run_skill(world, step)
+        name = ep.task.slot_name(world)
+        run_skill(world, step)
+        halves = [k for k, o in world.objects.items() if o.parent is not None and name in k]
+        assert len(halves) == 2, (seed, list(world.objects))
+        heights = HeightmapProjector()(torch.from_numpy(ep.observe().depth_m[None, None]).float())[0, 0]
+        cell = X_STEP / CELLS_PER_BIN
+        for key in halves:
+            x, y = world.position(key)[:2]
+            i, j = int((x - X_MIN + X_STEP / 2) / cell), int((y - Y_MIN + Y_STEP / 2) / cell)
+            seen = float(heights[i, j]) * HEIGHTMAP_UNIT_M
+            top = float(world.aabb(key)[1][2])
+            assert seen <= top + 0.01, (seed, key, seen, top)  # the half's own top, not a hand above it
