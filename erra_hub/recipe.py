@@ -28,6 +28,7 @@ import yaml
 
 from erra_hub.commands import cli_flags, console_script, run_logged
 from erra_hub.digests import file_sha256, weights_sha256
+from erra_hub.tasks import WORLD_VERSION
 
 STAGES = ("generate", "train_coarse", "train_fine", "push", "evaluate", "report")
 
@@ -281,6 +282,8 @@ class RecipeRunner:
             return {"targets": self.r.targets}
         if stage == "evaluate":  # it loads the models by the push ids and re-renders their cards
             return {"evaluate": asdict(self.r.evaluate), "push": asdict(self.r.push)}
+        if stage == "generate":  # data of another world (simulator, scripted skills) are not this recipe's
+            return {**asdict(self.r.generate), "world_version": WORLD_VERSION}
         return asdict(getattr(self.r, stage))
 
     def _ledger_sha256(self, root: Path) -> str | None:
@@ -423,8 +426,27 @@ class RecipeRunner:
             f"--seed_start={g.seed_start}",
         ]
         if self.data_root.exists():
-            cmd.append("--resume=true")
+            old = self._world_version_on_disk()
+            if old not in (None, WORLD_VERSION):  # the recipe's own derived data, made by another world
+                print(f"  generate: {self.data_root} was made by world version {old}, this code is "
+                      f"{WORLD_VERSION}: generating it again")  # fmt: skip
+                cmd.append("--overwrite=true")
+            else:
+                cmd.append("--resume=true")
         self._run(cmd, self.out / "logs" / "generate.log")
+
+    def _world_version_on_disk(self) -> int | None:
+        """The world version of the data under ``data_root`` (a finished dataset or a run in progress)."""
+        from erra_hub.datasets.spec import LEDGER_FILE, SPEC_FILE, WORK_DIR_NAME, GenerationSpec
+
+        for path in (
+            *(root / LEDGER_FILE for root in (self.coarse_data(), self.rollouts_data())),
+            self.data_root / WORK_DIR_NAME / SPEC_FILE,
+        ):
+            spec = json.loads(path.read_text()).get("spec") if path.is_file() else None
+            if spec is not None:
+                return GenerationSpec.from_dict(spec).world_version
+        return None
 
     def stage_train_coarse(self) -> None:
         self._require(self.coarse_data(), "generate")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from erra_hub.core.seeds import SEED_SPLITS, episode_seed
 from erra_hub.datasets.features import COARSE, DATASET_NAMES, KINDS, ROLLOUTS
-from erra_hub.tasks import FAMILIES
+from erra_hub.tasks import FAMILIES, WORLD_VERSION
 
 WORK_DIR_NAME = ".erra-generate"
 SPEC_FILE = "spec.json"
@@ -47,6 +47,7 @@ class GenerationSpec:
     seed_start: int
     keep_failures: bool
     episodes_per_part: int
+    world_version: int = WORLD_VERSION  # erra_hub.tasks.WORLD_VERSION of the code that generated it
 
     def __post_init__(self):
         if not self.kinds or any(k not in KINDS for k in self.kinds):
@@ -81,14 +82,18 @@ class GenerationSpec:
 
     @classmethod
     def from_dict(cls, d: dict) -> GenerationSpec:
-        kw = {f.name: d[f.name] for f in fields(cls)}
+        kw = {f.name: d[f.name] for f in fields(cls) if f.name != "world_version"}
+        kw["world_version"] = d.get("world_version", 1)  # written before the version was recorded
         for name in ("kinds", "repo_ids", "task_ids"):
             kw[name] = tuple(kw[name])
         return cls(**kw)
 
     def differences(self, other: GenerationSpec) -> list[str]:
         a, b = self.to_dict(), other.to_dict()
-        return [f"{k}: {b[k]!r} on disk, {a[k]!r} now" for k in a if a[k] != b[k]]
+        out = [f"{k}: {b[k]!r} on disk, {a[k]!r} now" for k in a if a[k] != b[k]]
+        if a["world_version"] != b["world_version"]:
+            out.append("the simulator or the scripted skills changed since (erra_hub.tasks.WORLD_VERSION)")
+        return out
 
 
 @dataclass(frozen=True)

@@ -143,3 +143,30 @@ def test_write_part_commits_its_ledger(tmp_path):
     assert layout.is_committed(part) and layout.read_part(part) == json.loads(json.dumps(ledger))
     assert ledger["counts"] == {"coarse": {"episodes": 0, "frames": 0}}
     assert [e["failure"] for e in ledger["episodes"]] == ["not recorded"]
+
+
+@pytest.mark.parametrize("recorded", [1, None])  # another version, or a dataset from before the number
+def test_data_of_another_world_version_are_neither_reused_nor_resumed(tmp_path, capsys, recorded):
+    """A change to the simulator or the scripted skills (erra_hub.tasks.WORLD_VERSION) makes old data stale:
+    a --resume refuses them, naming the cause (a run in progress: the same check, on its spec.json)."""
+    from erra_hub.datasets.spec import LEDGER_FILE
+    from erra_hub.tasks import WORLD_VERSION
+
+    def age(path):
+        d = json.loads(path.read_text())
+        d["spec"].pop("world_version")
+        if recorded is not None:
+            d["spec"]["world_version"] = recorded
+        path.write_text(json.dumps(d))
+
+    root = tmp_path / "out"
+    assert run_cli(*tiny(root)) == 0
+    assert json.loads((root / LEDGER_FILE).read_text())["spec"]["world_version"] == WORLD_VERSION
+    assert run_cli(*tiny(root), "--resume") == 0  # the same world: done, nothing to do
+    age(root / LEDGER_FILE)
+    before = snapshot(root)
+    assert run_cli(*tiny(root), "--resume") == 2
+    err = capsys.readouterr().err
+    assert f"world_version: 1 on disk, {WORLD_VERSION} now" in err and "scripted skills changed" in err
+    assert snapshot(root) == before
+    assert run_cli(*tiny(root), "--overwrite") == 0  # what a recipe does with its own stale data

@@ -75,7 +75,7 @@ class FakeCommands:
                 root = Path(f["root"]) / kind
                 (root / "meta").mkdir(parents=True, exist_ok=True)
                 (root / "meta" / "info.json").write_text("{}")
-                (root / LEDGER_FILE).write_text(json.dumps({"episodes_per_task": f["episodes_per_task"]}))
+                (root / LEDGER_FILE).write_text(json.dumps({"spec": self.spec(f)}))
         elif name == "erra-train-coarse":
             self._model(f["output_dir"], cmd, f["dataset.root"], "erra_coarse")
         elif name == "lerobot-train":
@@ -100,6 +100,25 @@ class FakeCommands:
             report = self.eval_report(f, cmd, weights, configs)
             (out / "report.json").write_text(json.dumps(report))
             (out / "report.md").write_text("| total | 90% | 60% |")
+
+    @staticmethod
+    def spec(flags) -> dict:
+        """The generation spec a real run of these flags records (with the code's world version)."""
+        import erra_hub.tasks
+        from erra_hub.datasets.spec import GenerationSpec
+        from erra_hub.tasks import resolve_task_ids
+
+        return GenerationSpec(
+            kinds=("coarse", "rollouts"),
+            repo_ids=("lab/erra-coarse-pairs", "lab/erra-rollouts"),
+            task_ids=tuple(resolve_task_ids(flags["tasks"])),
+            episodes_per_task=int(flags["episodes_per_task"]),
+            split=flags["split"],
+            seed_start=int(flags["seed_start"]),
+            keep_failures=False,
+            episodes_per_part=20,
+            world_version=erra_hub.tasks.WORLD_VERSION,
+        ).to_dict()
 
     def eval_report(self, flags, cmd, weights, configs) -> dict:
         """The report the faked ``erra-eval`` writes (the recipe reads only its weights and totals)."""

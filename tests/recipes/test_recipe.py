@@ -366,3 +366,23 @@ def test_busy_seconds_count_every_attempt_and_overlaps_once(tmp_path):
     old.write_text(json.dumps({"seconds": 7.0}))  # a marker from before start and end times
     assert union_seconds([a, b, old, tmp_path / "missing.done"]) == 30.0 + 7.0
     assert union_seconds([a]) == 20.0
+
+
+def test_a_new_world_version_generates_the_data_again_and_retrains(fake_recipe, monkeypatch):
+    """Once the simulator or the scripted skills change (erra_hub.tasks.WORLD_VERSION), the recipe's data are
+    stale: generate runs again over them (--overwrite, not --resume), and so does everything after it."""
+    import erra_hub.recipe
+    import erra_hub.tasks
+
+    fake, make = fake_recipe
+    make(MICRO).run()
+    fake.commands.clear()
+    make(MICRO).run()
+    assert fake.commands == []
+    monkeypatch.setattr(erra_hub.tasks, "WORLD_VERSION", erra_hub.tasks.WORLD_VERSION + 1)
+    monkeypatch.setattr(erra_hub.recipe, "WORLD_VERSION", erra_hub.tasks.WORLD_VERSION)
+    make(MICRO).run()
+    (generate,) = [c for c in fake.commands if c[0].endswith("erra-generate")]
+    assert "--overwrite=true" in generate and "--resume=true" not in generate
+    ran = {c[0].rsplit("/", 1)[-1] for c in fake.commands}
+    assert {"erra-train-coarse", "lerobot-train", "erra-eval"} <= ran
