@@ -174,10 +174,12 @@ def _hang_m(world: World, key: str) -> float:
     return float(world.robot.tcp_position()[2] - lo[2])
 
 
-def _retreat(world: World, close: bool, yaw_rad: float | None = None) -> np.ndarray:
+def _retreat(world: World, close: bool, yaw_rad: float | None = None, x_m: float | None = None) -> np.ndarray:
     """Rise straight up to the travel height where the hand is (the last primitive of every skill, and
-    what a skill does when there is nothing to act on), gripper closed or open, yaw kept unless given."""
+    what a skill does when there is nothing to act on), gripper closed or open, yaw kept unless given;
+    ``x_m``: withdraw to that x as well (y kept)."""
     x, y = world.action_point_xy()  # a held knife's blade: the hand rises where it is (World.hand_target)
+    x = x if x_m is None else x_m
     yaw = world.robot.tcp_pose().yaw_rad if yaw_rad is None else yaw_rad
     return pose_to_action(x, y, Z_LEVELS[-1], yaw, close)
 
@@ -247,12 +249,7 @@ def _cut_step_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
     held = world.held_key()
     if k == 0 and ctx.target is not None and held is not None and world.objects[held].role == KNIFE:
         return _cut_action(world, held, ctx.target)
-    up = _retreat(world, True)
-    if held is not None and world.objects[held].role == KNIFE:
-        y = world.action_point_xy()[1]
-        withdrawn = pose_to_action(CUT_WITHDRAW_X_M, y, Z_LEVELS[-1], world.robot.tcp_pose().yaw_rad, True)
-        up[0] = withdrawn[0]
-    return up
+    return _retreat(world, True, x_m=CUT_WITHDRAW_X_M if world.held_knife() is not None else None)
 
 
 # The scripted skill of each action-language template: (world, context, primitive index) -> action.
