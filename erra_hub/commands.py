@@ -147,5 +147,13 @@ def stop_pool(pool) -> None:
     pool.shutdown(wait=False, cancel_futures=True)  # (it forgets its processes: read them first)
     for proc in procs:
         proc.terminate()
+    deadline = time.monotonic() + 10
     for proc in procs:
-        proc.join(timeout=10)
+        proc.join(timeout=max(0.0, deadline - time.monotonic()))
+        # The pool's manager thread may reap the worker in its own join: ours then returns before that thread
+        # records the exit code, and the worker reads as alive for a moment. Give it the GIL until it has.
+        while proc.exitcode is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if proc.exitcode is None:
+            proc.kill()
+            proc.join(timeout=1)
