@@ -136,6 +136,37 @@ def test_height_input_is_flat_on_the_empty_table_and_raised_on_objects():
     assert float(policy.model._depth_to_clip(scene).mean()) > float(policy.model._depth_to_clip(table).mean())
 
 
+def test_the_height_crop_is_the_crop_of_the_heights():
+    """The crop is cut before the heights are computed; the pixels are those of the whole image's heights."""
+    policy = ErraCoarsePolicy(tiny_config(depth_input="height", image_crop=(0.17, 0.12, 0.58, 0.76)))
+    depth = torch.from_numpy(random_depth(2))[:, None]
+    rows, cols = policy.model._crop_window(240, 320)
+    assert (rows, cols) == (slice(41, 180), slice(38, 281))
+    assert torch.equal(policy.model._heights(depth, rows, cols), policy.model._heights(depth)[..., rows, cols])
+
+
+def test_encoder_inputs_are_the_instruction_then_touch_image_and_eos_per_sample():
+    """Lambda_e of each sample's own length, then T_e, I_e's tokens and </s>, then zeros (masked out)."""
+    torch.manual_seed(0)
+    model = ErraCoarsePolicy(tiny_config(use_tactile=True)).model.eval()
+    frames = [f for ep in make_episodes(2, seed=3) for f in ep][:5]
+    instructions = [f.instruction for f in frames]
+    instructions[1] = "Open"  # lengths differ
+    depth = torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None]
+    tactile = torch.tensor([[float(i % 2)] for i in range(len(frames))])
+    with torch.no_grad():
+        embeds, mask = model._encoder_inputs(instructions, depth, tactile)
+        words, lengths = model._language_tokens(instructions)
+        image = model._image_tokens(depth)
+        eos = model.t5.get_input_embeddings()(torch.tensor(model.tokenizer.eos_token_id))
+        for i in range(len(frames)):
+            n = int(lengths[i])
+            row = torch.cat([words[i, :n], model.tactile_embedding(tactile[i].long()), image[i], eos[None]])
+            assert torch.equal(embeds[i, : len(row)], row)
+            assert not embeds[i, len(row) :].any()
+            assert mask[i].tolist() == [1] * len(row) + [0] * (embeds.shape[1] - len(row))
+
+
 def test_heightmap_input_shows_an_object_as_a_raised_blob():
     from erra_hub.policies.heightmap import HEIGHTMAP_UNIT_M, HeightmapProjector
 

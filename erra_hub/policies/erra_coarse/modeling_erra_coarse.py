@@ -281,16 +281,13 @@ class ErraCoarse(nn.Module):
         if self.heightmap is not None:
             x = (self.heightmap(depth_m) * HEIGHTMAP_UNIT_M / self.config.heightmap_max_m).clamp(0.0, 1.0)
         else:
+            # Crop first: the per-pixel maps below then touch only the crop (the same values).
+            rows, cols = self._crop_window(*depth_m.shape[-2:])
             if self.config.depth_input == "height":
-                x = (self._heights(depth_m) / self.config.heightmap_max_m).clamp(0.0, 1.0)
+                x = (self._heights(depth_m, rows, cols) / self.config.heightmap_max_m).clamp(0.0, 1.0)
             else:
                 lo, hi = self.config.depth_min_m, self.config.depth_max_m
-                x = (hi - depth_m.clamp(lo, hi)) / (hi - lo)
-            if self.config.image_crop is not None:
-                h, w = x.shape[-2:]
-                top, left, height, width = self.config.image_crop
-                r0, c0 = round(top * h), round(left * w)
-                x = x[..., r0 : r0 + max(1, round(height * h)), c0 : c0 + max(1, round(width * w))]
+                x = (hi - depth_m[..., rows, cols].clamp(lo, hi)) / (hi - lo)
         size = self.image_encoder.config.image_size
         x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
         k = self.config.augment_shift_px
@@ -300,10 +297,19 @@ class ErraCoarse(nn.Module):
             x = torch.stack([padded[i, :, a : a + size, b : b + size] for i, (a, b) in enumerate(off)])
         return (x.expand(-1, 3, -1, -1) - self.clip_mean) / self.clip_std
 
-    def _heights(self, depth_m: Tensor) -> Tensor:
-        """(B, 1, H, W) depth metres -> each pixel's height above the table in metres (nominal camera)."""
-        ray_z = self.height_projector.rays(*depth_m.shape[-2:], depth_m.device)[2]
-        return self.height_projector.cam2world[2, 3] + depth_m * ray_z
+    def _crop_window(self, h: int, w: int) -> tuple[slice, slice]:
+        """The rows and columns of ``image_crop`` (top, left, height, width as fractions) in an h x w image."""
+        if self.config.image_crop is None:
+            return slice(None), slice(None)
+        top, left, height, width = self.config.image_crop
+        r0, c0 = round(top * h), round(left * w)
+        return slice(r0, r0 + max(1, round(height * h))), slice(c0, c0 + max(1, round(width * w)))
+
+    def _heights(self, depth_m: Tensor, rows: slice = slice(None), cols: slice = slice(None)) -> Tensor:
+        """(B, 1, H, W) depth metres -> each pixel's height above the table in metres (nominal camera),
+        of the pixels in ``rows`` x ``cols`` only."""
+        ray_z = self.height_projector.rays(*depth_m.shape[-2:], depth_m.device)[2][rows, cols]
+        return self.height_projector.cam2world[2, 3] + depth_m[..., rows, cols] * ray_z
 
     def _image_tokens(self, depth_m: Tensor) -> Tensor:
         """I_e: (B, 1, d_model) from CLIP's pooled output, or (B, 1 + patches, d_model) with ``image_tokens=patches``."""
@@ -331,14 +337,14 @@ class ErraCoarse(nn.Module):
         if self.tactile_embedding is not None:
             extra.insert(0, self.tactile_embedding(tactile.to(device).view(-1).long()))  # (B, 1) bits
         # Scatter the per-sample tokens right after each instruction: position length + k holds extra[k].
+        # One scatter of all of them (a torch.where per token cost a tenth of a training step with patches).
         b, d = words.shape[0], words.shape[-1]
         total = width + len(extra)
         pos = torch.arange(total, device=device).unsqueeze(0)  # (1, total)
         out = torch.cat([words, words.new_zeros(b, len(extra), d)], dim=1)
         out = out * (pos < lengths.unsqueeze(1)).unsqueeze(-1)
-        for k, vec in enumerate(extra):
-            at = (pos == (lengths + k).unsqueeze(1)).unsqueeze(-1)
-            out = torch.where(at, vec.unsqueeze(1), out)
+        at = lengths.unsqueeze(1) + torch.arange(len(extra), device=device)  # (B, n_extra)
+        out = out.scatter(1, at.unsqueeze(-1).expand(-1, -1, d), torch.stack(extra, dim=1))
         mask = (pos < (lengths + len(extra)).unsqueeze(1)).long()
         return out, mask
 
