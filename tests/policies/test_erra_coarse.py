@@ -142,7 +142,9 @@ def test_the_height_crop_is_the_crop_of_the_heights():
     depth = torch.from_numpy(random_depth(2))[:, None]
     rows, cols = policy.model._crop_window(240, 320)
     assert (rows, cols) == (slice(41, 180), slice(38, 281))
-    assert torch.equal(policy.model._heights(depth, rows, cols), policy.model._heights(depth)[..., rows, cols])
+    assert torch.equal(
+        policy.model._heights(depth, rows, cols), policy.model._heights(depth)[..., rows, cols]
+    )
 
 
 def test_encoder_inputs_are_the_instruction_then_touch_image_and_eos_per_sample():
