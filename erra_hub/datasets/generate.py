@@ -392,9 +392,32 @@ def _per_task(ledgers: list[dict]) -> dict[str, dict]:
     return {k: dict(v) for k, v in out.items()}
 
 
+def _merge_kinds(spec: GenerationSpec, layout: Layout, parts: list[Part], command: str, workers: int) -> None:
+    """Merges every kind; with two workers the kinds side by side, one process each.
+
+    ``aggregate_datasets`` is single-threaded (most of it loading each part's metadata through
+    ``datasets``), and the two kinds share nothing but the parts they read.
+    """
+    from erra_hub.datasets.merge import merge_kind
+
+    if workers <= 1:
+        for kind in spec.kinds:
+            merge_kind(spec, layout, kind, parts, command, _versions())
+        return
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+    try:
+        futures = [pool.submit(merge_kind, spec, layout, k, parts, command, _versions()) for k in spec.kinds]
+        for fut in futures:
+            fut.result()  # re-raises a MergeError or OSError of its kind
+    except BaseException:
+        stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
 def generate(cfg: GenerateConfig, argv: list[str] | None = None) -> GenerateSummary:
     """Runs (or resumes) a generation; see the module docstring. Raises ``GenerateError``."""
-    from erra_hub.datasets.merge import MergeError, dir_size_bytes, merge_kind
+    from erra_hub.datasets.merge import MergeError, dir_size_bytes
 
     spec = cfg.spec()
     layout = Layout(cfg.output_root(), spec)
@@ -422,10 +445,14 @@ def generate(cfg: GenerateConfig, argv: list[str] | None = None) -> GenerateSumm
                 f"{len(missing)} parts are missing (first: {missing[0].name}); rerun with --resume"
             )
         try:
-            for kind in spec.kinds:
-                merge_kind(spec, layout, kind, parts, cfg.command(), _versions())
+            _merge_kinds(spec, layout, parts, cfg.command(), min(cfg.workers, len(spec.kinds)))
         except MergeError as e:
             raise GenerateError(f"merge failed: {e}") from e
+        except BrokenProcessPool as e:
+            raise GenerateError(
+                f"a merge process died (killed, or out of memory); the parts under {layout.parts} are intact: "
+                "rerun with --resume"
+            ) from e
         except OSError as e:
             raise GenerateError(
                 f"merge failed: {e}; the parts under {layout.parts} are intact: free space and rerun with --resume"

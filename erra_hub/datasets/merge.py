@@ -148,7 +148,7 @@ def merge_kind(
             raise MergeError(
                 f"no {kind} episode was kept out of {n} (pass --keep-failures to keep failed ones)"
             )
-        with _datasets_cache(layout.work / "hf-datasets-cache"):
+        with _datasets_cache(layout.work / f"hf-datasets-cache-{kind}"):  # one per kind: merged side by side
             aggregate_datasets(
                 repo_ids=[f"{spec.repo_id(kind)}-{p.name}" for p in sources],
                 aggr_repo_id=spec.repo_id(kind),

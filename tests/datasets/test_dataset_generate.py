@@ -230,3 +230,31 @@ def test_failed_episodes_are_left_out_unless_kept(tmp_path, monkeypatch, keep):
         assert [e["seed"] for e in led["not_kept"]] == ([] if keep else [2])
         card = (root / DIRS[kind] / "README.md").read_text()
         assert ("Failed oracle episodes are included" in card) == keep
+
+
+def test_two_workers_merge_the_kinds_side_by_side_into_the_same_data(tmp_path, monkeypatch):
+    """With 2 workers the two kinds are merged by two processes at once; the data equal a 1-worker merge."""
+    import pyarrow.parquet as pq
+
+    from erra_hub.datasets import generate
+
+    submitted = []
+
+    class Recording(generate.ProcessPoolExecutor):
+        def submit(self, fn, *a, **kw):
+            submitted.append(fn.__name__)
+            return super().submit(fn, *a, **kw)
+
+    monkeypatch.setattr(generate, "ProcessPoolExecutor", Recording)
+    roots = {w: tmp_path / f"w{w}" for w in (1, 2)}
+    for w, root in roots.items():
+        common = ["--dataset", "both", "--tasks", "open_drawer", "--episodes-per-task", "1", "--root", str(root)]
+        assert run_cli(*common, "--workers", str(w)) == 0
+    assert submitted.count("merge_kind") == 2  # the 2-worker run's two kinds, one process each
+    for kind in ("coarse", "rollouts"):
+        files = {w: sorted((r / DIRS[kind]).glob("data/*/*.parquet")) for w, r in roots.items()}
+        assert len(files[1]) == len(files[2]) > 0
+        for a, b in zip(files[1], files[2], strict=True):
+            assert pq.read_table(a).equals(pq.read_table(b))
+        ledgers = [ledger(r, kind) for r in roots.values()]
+        assert [led["episodes"] for led in ledgers] == [ledgers[0]["episodes"]] * 2
