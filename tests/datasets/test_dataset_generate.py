@@ -248,7 +248,7 @@ def test_two_workers_merge_the_kinds_side_by_side_into_the_same_data(tmp_path, m
     monkeypatch.setattr(generate, "ProcessPoolExecutor", Recording)
     roots = {w: tmp_path / f"w{w}" for w in (1, 2)}
     for w, root in roots.items():
-        common = ["--dataset", "both", "--tasks", "open_drawer", "--episodes-per-task", "1", "--root", str(root)]
+        common = ["--dataset", "both", "--tasks", "open_drawer", "--episodes-per-task", "1", "--root", str(root)]  # fmt: skip
         assert run_cli(*common, "--workers", str(w)) == 0
     assert submitted.count("merge_kind") == 2  # the 2-worker run's two kinds, one process each
     for kind in ("coarse", "rollouts"):
