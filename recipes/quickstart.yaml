@@ -1,5 +1,5 @@
 name: quickstart
-description: CPU quickstart with the frozen pretrained MiniLM planner (about 15 minutes on 2 cores).
+description: CPU quickstart with the frozen pretrained MiniLM planner (its measured wall time on 2 cores is in docs/results/quickstart.json; the budget is 15 minutes).
 generate:
   episodes_per_task: 30
   tasks: all
