@@ -36,7 +36,7 @@ import yaml
 HERE = Path(__file__).resolve()
 ROOT = HERE.parents[1]
 BIN = Path(sys.executable).parent
-SPLITS = ("seen", "unseen_verb_noun")
+SPLITS = {"seen": "seen", "unseen_verb_noun": "uvn"}  # split -> the tag of its output folder
 
 
 def train_cmd(data_root: Path, out: Path, steps: int) -> list[str]:
@@ -86,7 +86,7 @@ def evaluate(a: argparse.Namespace, s: int) -> None:
          str(a.test_root), "--out", str(errors)],
         errors / "coarse_errors.json", a.out / f"errors_s{s}.log",
     )  # fmt: skip
-    for split, tag in zip(SPLITS, ("seen", "uvn"), strict=True):
+    for split, tag in SPLITS.items():
         out = a.out / f"eval_{tag}_s{s}"
         run_once(
             [str(BIN / "erra-eval"), "--coarse", str(ck), "--fine", "oracle", "--plan-only", "--split", split,
@@ -113,7 +113,7 @@ def summary(a: argparse.Namespace, s: int) -> dict:
         "train_loop_s": loop_seconds(a.out / f"s{s}.log"),
         "next_step": {"wrong": len(errors["errors"]), "decisions": errors["decisions"]},
     }
-    for split, tag in zip(SPLITS, ("seen", "uvn"), strict=True):
+    for split, tag in SPLITS.items():
         rep = json.loads((a.out / f"eval_{tag}_s{s}" / "report.json").read_text())
         row[split] = {
             "total": rep["families"]["total"],
