@@ -575,27 +575,30 @@ class RecipeRunner:
             f"--seed-start={e.seed_start}",
             f"--agent={e.agent}",  # the extra runs measure the same agent (its own flag may override it)
         ]
-        self._run(
-            [
-                *base,
-                f"--split={e.split}",
-                f"--perturbation={e.perturbation}",
-                f"--out={self.eval_dir()}",
-            ],
-            self.out / "logs" / "evaluate.log",
-            env={"HF_HUB_OFFLINE": "1"},
-        )
+        runs = [
+            (
+                [*base, f"--split={e.split}", f"--perturbation={e.perturbation}", f"--out={self.eval_dir()}"],
+                self.out / "logs" / "evaluate.log",
+            )
+        ]
         for extra in e.extra:
             extra = dict(extra)
             name = extra.pop("name")
             # erra-eval's switches (--plan-only) are argparse flags: true -> the bare flag, false -> absent.
             switches = [f"--{k}" for k, v in extra.items() if v is True]
             extra = {k: v for k, v in extra.items() if not isinstance(v, bool)}
-            self._run(
-                [*base, *cli_flags(extra), *switches, f"--out={self.eval_dir() / name}"],
-                self.out / "logs" / f"evaluate_{name}.log",
-                env={"HF_HUB_OFFLINE": "1"},
+            runs.append(
+                (
+                    [*base, *cli_flags(extra), *switches, f"--out={self.eval_dir() / name}"],
+                    self.out / "logs" / f"evaluate_{name}.log",
+                )
             )
+        # Two runs at a time: one run's start-up (imports, loading the policies in its workers) and its last
+        # trials leave cores idle that the other run's trials fill.
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            jobs = [pool.submit(self._run, cmd, log, {"HF_HUB_OFFLINE": "1"}) for cmd, log in runs]
+        for job in jobs:
+            job.result()
         # Re-render the model cards now that the report exists (the datasets are unchanged).
         self.stage_push(datasets=False)
 

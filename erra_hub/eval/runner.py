@@ -91,26 +91,43 @@ class EvalConfig:
 # ------------------------------------------------------------------------------------------------
 # Loading the two sides (checked before any episode runs)
 # ------------------------------------------------------------------------------------------------
-def load_sides(cfg: EvalConfig):
-    """(planner, fine executor, info) for the config; raises ValueError on mismatched checkpoints."""
-    from erra_hub.eval.agents import OraclePlanner, OracleSkills, PolicyPlanner, PolicySkills
-    from erra_hub.policies.loading import load_policy
+def check_sides(cfg: EvalConfig) -> dict:
+    """The run's ``variant`` info, from the two sides' saved ``config.json`` alone (no weights loaded).
+
+    Raises ValueError on a checkpoint of the wrong type, or a planner whose ``plan_mode`` is not the agent's.
+    Reading the configs takes well under a second, where loading the policies (the LeRobot, peft and
+    transformers imports, then the weights) takes ~10 s: the driver checks with this and only the workers load.
+    """
+    from erra_hub.checkpoints import read_policy_config
 
     info = {"variant": "full"}
-    if cfg.coarse == "oracle":
-        planner = OraclePlanner()
-    else:
-        policy = load_policy(cfg.coarse, "erra_coarse", cfg.device)
-        mode = policy.config.plan_mode
+    if cfg.coarse != "oracle":
+        config = read_policy_config(cfg.coarse, "erra_coarse")
+        mode = config.get("plan_mode")
         if cfg.agent == "infer_all" and mode != "infer_all":
             raise ValueError(
                 f"--agent infer_all needs a planner trained with plan_mode=infer_all; {cfg.coarse!r} has {mode!r}"
             )
         if cfg.agent == "erra" and mode != "next_step":
             raise ValueError(f"--agent erra needs a next_step planner; {cfg.coarse!r} has plan_mode={mode!r}")
-        if not policy.config.use_tactile:
+        if config.get("use_tactile") is False:
             info["variant"] = "no_touch"
-        planner = PolicyPlanner(policy, cfg.coarse)
+    if cfg.fine != "oracle":
+        read_policy_config(cfg.fine, "erra_fine")
+    return info
+
+
+def load_sides(cfg: EvalConfig):
+    """(planner, fine executor, info) for the config; raises ValueError on mismatched checkpoints."""
+    from erra_hub.eval.agents import OraclePlanner, OracleSkills, PolicyPlanner, PolicySkills
+    from erra_hub.policies.loading import load_policy
+
+    info = check_sides(cfg)
+    planner = (
+        OraclePlanner()
+        if cfg.coarse == "oracle"
+        else PolicyPlanner(load_policy(cfg.coarse, "erra_coarse", cfg.device), cfg.coarse)
+    )
     fine = (
         OracleSkills()
         if cfg.fine == "oracle"
@@ -125,7 +142,7 @@ def side_weights(cfg: EvalConfig) -> dict[str, str]:
     Part of the run's identity: a ledger written by other weights is never resumed, and the report names
     the weights it describes.
     """
-    from erra_hub.policies.loading import resolve_weights_sha256
+    from erra_hub.checkpoints import resolve_weights_sha256
 
     return {
         f"{side}_sha256": resolve_weights_sha256(spec)
@@ -138,6 +155,19 @@ def side_weights(cfg: EvalConfig) -> dict[str, str]:
 # Worker side
 # ------------------------------------------------------------------------------------------------
 _STATE: dict = {}
+
+
+class WorkerInitError(ValueError):
+    """A pool worker could not load the policies (or build the world): the run stops, nothing is recorded."""
+
+
+def _init_pool_worker(cfg: EvalConfig) -> None:
+    """``_init_worker`` for a pool worker: a failure is kept and reported by each trial, so the driver raises
+    it with its message (an initializer that raises only breaks the pool, with no reason given)."""
+    try:
+        _init_worker(cfg)
+    except Exception as e:  # noqa: BLE001 - any loading error is reported to the driver as it is
+        _STATE["init_error"] = f"{type(e).__name__}: {e}"
 
 
 def _init_worker(cfg: EvalConfig) -> None:
@@ -236,6 +266,8 @@ def _failed_row(item: tuple[str, int], reason: str) -> dict:
 
 
 def _safe_trial(item: tuple[str, int]) -> dict:
+    if "init_error" in _STATE:
+        return {"init_error": _STATE["init_error"]}
     try:
         return run_trial(*item)
     except Exception as e:  # a crashing trial is a failed trial with its reason; the run goes on
@@ -307,7 +339,7 @@ def evaluate(cfg: EvalConfig) -> dict | None:
     missing and writes the one report, trial for trial the report of an unsharded run.
     """
     cfg.validate()
-    _, _, side_info = load_sides(cfg)  # fail fast on bad checkpoints, before any episode
+    side_info = check_sides(cfg)  # fail fast on bad checkpoints, before any episode (the workers load them)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     ident_path = out / "run_config.json"
@@ -381,12 +413,19 @@ def evaluate(cfg: EvalConfig) -> dict | None:
     return report
 
 
+def _started(row: dict) -> dict:
+    """A pool trial's row; ``WorkerInitError`` if its worker could not load the policies."""
+    if "init_error" in row:
+        raise WorkerInitError(f"an evaluation worker could not start: {row['init_error']}")
+    return row
+
+
 def _run_pool(cfg: EvalConfig, todo: list[tuple[str, int]], record) -> None:
     attempts: dict[tuple[str, int], int] = {}
     pending = list(todo)
     while pending:
         pool = ProcessPoolExecutor(
-            cfg.workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(cfg,)
+            cfg.workers, mp_context=get_context("spawn"), initializer=_init_pool_worker, initargs=(cfg,)
         )
         try:
             futures = {pool.submit(_safe_trial, it): it for it in pending}
@@ -397,14 +436,14 @@ def _run_pool(cfg: EvalConfig, todo: list[tuple[str, int]], record) -> None:
                 while remaining:
                     finished, remaining = wait(remaining, return_when=FIRST_COMPLETED)
                     for fut in finished:
-                        record(fut.result())
+                        record(_started(fut.result()))
                         recorded.add(fut)
             except BrokenProcessPool:  # a worker died (e.g. a native crash): restart, retry once
                 for fut, it in futures.items():
                     if fut in recorded:
                         continue
                     if fut.done() and not fut.cancelled() and fut.exception() is None:
-                        record(fut.result())
+                        record(_started(fut.result()))
                         continue
                     attempts[it] = attempts.get(it, 0) + 1
                     if attempts[it] >= MAX_ATTEMPTS:

@@ -37,8 +37,39 @@ def results_table(report: dict | None) -> str:
     return "\n".join(lines)
 
 
+PARAMETERS_CACHE = Path(".cache") / "erra_parameters.json"  # in the policy folder; pushes skip .cache/
+
+
 def count_parameters(policy_dir: Path) -> tuple[int, int]:
-    """(trainable, total) parameters of a saved policy, by loading it."""
+    """(trainable, total) parameters of a saved policy, by loading it once per weights and config.
+
+    The counts are kept in ``<policy_dir>/.cache/erra_parameters.json`` under the sha256 of ``config.json``
+    and ``model.safetensors``: a card rendered again for the same files (the push after the evaluation)
+    reads them instead of paying the ~10 s of LeRobot imports and loading.
+    """
+    from erra_hub.digests import WEIGHTS_FILE, file_sha256
+
+    policy_dir = Path(policy_dir)
+    key = {name: file_sha256(policy_dir / name) for name in ("config.json", WEIGHTS_FILE)}
+    cache = policy_dir / PARAMETERS_CACHE
+    try:
+        kept = _read_json(cache)
+    except ValueError:  # not JSON: count again
+        kept = None
+    if isinstance(kept, dict) and kept.get("files_sha256") == key:
+        return int(kept["trainable"]), int(kept["total"])
+    trainable, total = _load_and_count(policy_dir)
+    try:
+        cache.parent.mkdir(exist_ok=True)
+        tmp = cache.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"files_sha256": key, "trainable": trainable, "total": total}))
+        tmp.replace(cache)
+    except OSError:  # a read-only folder (a hub snapshot): count again next time
+        pass
+    return trainable, total
+
+
+def _load_and_count(policy_dir: Path) -> tuple[int, int]:
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
 

@@ -71,10 +71,11 @@ def hub_cache() -> Path:
 
 
 def lerobot_home() -> Path:
-    """Where ``LeRobotDataset(repo_id)`` looks first (LeRobot's own ``HF_LEROBOT_HOME``)."""
-    import lerobot.datasets.dataset_metadata as dataset_metadata
+    """Where ``LeRobotDataset(repo_id)`` looks first: LeRobot's ``HF_LEROBOT_HOME``, computed as
+    ``lerobot.utils.constants`` computes it (importing LeRobot would cost a dataset push ~10 s of its ~12)."""
+    from huggingface_hub import constants
 
-    return Path(dataset_metadata.HF_LEROBOT_HOME)
+    return Path(os.getenv("HF_LEROBOT_HOME", Path(constants.HF_HOME) / "lerobot")).expanduser()
 
 
 def repo_cache_dir(repo_id: str, repo_type: str) -> Path:

@@ -8,13 +8,13 @@ def load_policy(spec: str, expected: str, device: str = "cpu"):
     from lerobot.configs.policies import PreTrainedConfig
 
     import erra_hub.policies  # noqa: F401  (registers the policy types)
+    from erra_hub.checkpoints import read_policy_config
 
+    read_policy_config(spec, expected)  # a clear error for a missing config or another policy type
     try:
         cfg = PreTrainedConfig.from_pretrained(spec)
     except Exception as e:
         raise ValueError(f"cannot load a policy config from {spec!r}: {e}") from None
-    if cfg.type != expected:
-        raise ValueError(f"{spec!r} is an {cfg.type!r} checkpoint, but an {expected!r} policy is needed here")
     cfg.device = device
     if expected == "erra_coarse":
         from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
@@ -25,29 +25,6 @@ def load_policy(spec: str, expected: str, device: str = "cpu"):
 
         return ErraFinePolicy.from_pretrained(spec, config=cfg)
     raise ValueError(f"unknown ERRA policy type {expected!r}")
-
-
-def resolve_weights_sha256(spec: str) -> str:
-    """sha256 of the ``model.safetensors`` that :func:`load_policy` loads for ``spec`` (folder or hub id).
-
-    A hub id is resolved the way ``from_pretrained`` resolves it (the local cache with ``HF_HUB_OFFLINE=1``).
-
-    Raises:
-        ValueError: if the weights file cannot be found.
-    """
-    from pathlib import Path
-
-    from erra_hub.digests import WEIGHTS_FILE, file_sha256
-
-    if Path(spec).is_dir():
-        return file_sha256(Path(spec) / WEIGHTS_FILE)
-    from huggingface_hub import hf_hub_download
-
-    try:
-        path = hf_hub_download(spec, WEIGHTS_FILE)
-    except Exception as e:
-        raise ValueError(f"cannot find the weights of {spec!r} ({WEIGHTS_FILE}): {e}") from None
-    return file_sha256(path)
 
 
 def load_coarse_with_preprocessor(path):

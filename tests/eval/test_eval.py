@@ -1,3 +1,4 @@
+import hashlib
 import json
 import os
 
@@ -269,6 +270,69 @@ def test_bad_input_errors_before_any_episode(tmp_path):
             )
         )
     assert not (tmp_path / "ev" / "trials.jsonl").exists()
+
+
+def test_the_driver_checks_the_checkpoints_from_their_configs_without_importing_lerobot(tmp_path):
+    """``check_sides`` (what the driver runs before any episode) reads ``config.json`` only: wrong types and a
+    planner of the wrong plan mode are refused, a touch-less planner is the no_touch variant, and nothing of
+    LeRobot is imported (its imports are the ~10 s that only the workers pay)."""
+    import subprocess
+    import sys
+
+    def saved(name: str, **config) -> str:
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text(json.dumps(config))
+        return str(tmp_path / name)
+
+    fine = saved("fine", type="erra_fine")
+    (tmp_path / "fine" / "model.safetensors").write_bytes(b"weights")
+    touchless = saved("touchless", type="erra_coarse", plan_mode="next_step", use_tactile=False)
+    infer_all = saved("infer_all", type="erra_coarse", plan_mode="infer_all", use_tactile=True)
+    script = f"""
+import json, sys
+from erra_hub.eval.runner import EvalConfig, check_sides, side_weights
+out = {{"no_touch": check_sides(EvalConfig(coarse={touchless!r}, fine={fine!r}))}}
+out["weights"] = side_weights(EvalConfig(fine={fine!r}))
+for name, cfg in (("coarse_is_fine", EvalConfig(coarse={fine!r})), ("fine_is_coarse", EvalConfig(fine={touchless!r})),
+                  ("mode", EvalConfig(coarse={infer_all!r})), ("missing", EvalConfig(fine={str(tmp_path / "none")!r}))):
+    try:
+        check_sides(cfg)
+        out[name] = "accepted"
+    except ValueError as e:
+        out[name] = str(e)
+out["lerobot_imported"] = sorted(m for m in sys.modules if m.split(".")[0] in ("lerobot", "torch", "peft"))
+print(json.dumps(out))
+"""
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    out = json.loads(run.stdout)
+    assert out["no_touch"] == {"variant": "no_touch"}
+    assert out["weights"] == {"fine_sha256": hashlib.sha256(b"weights").hexdigest()}
+    assert "is an 'erra_fine' checkpoint, but an 'erra_coarse' policy" in out["coarse_is_fine"]
+    assert "is an 'erra_coarse' checkpoint, but an 'erra_fine' policy" in out["fine_is_coarse"]
+    assert "--agent erra needs a next_step planner" in out["mode"]
+    assert out["missing"].startswith("cannot load a policy config")
+    assert out["lerobot_imported"] == []
+
+
+def test_a_worker_that_cannot_load_a_policy_stops_the_run_with_the_reason(tmp_path):
+    """The driver checks configs only; a checkpoint whose weights do not load fails in the pool's workers,
+    and the run stops with that reason instead of scoring every trial as a crash. Nothing is recorded."""
+    from erra_hub.eval.runner import WorkerInitError
+    from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+
+    ErraFinePolicy(ErraFineConfig()).save_pretrained(tmp_path / "fine")
+    (tmp_path / "fine" / "model.safetensors").write_bytes(b"not a safetensors file")
+    cfg = EvalConfig(
+        fine=str(tmp_path / "fine"),
+        tasks=("open_drawer",),
+        trials_per_task=2,
+        workers=2,
+        out=str(tmp_path / "ev"),
+    )
+    with pytest.raises(WorkerInitError, match="an evaluation worker could not start: .*Error"):
+        evaluate(cfg)
+    assert (tmp_path / "ev" / "trials.jsonl").read_text() == ""
 
 
 def test_erra_eval_cli_exit_code_2(capsys):

@@ -14,5 +14,6 @@ def local_hub(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     monkeypatch.setattr(hf_constants, "HF_HUB_CACHE", str(cache))
     monkeypatch.setattr(hf_constants, "HF_HUB_OFFLINE", True)
-    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "lerobot")
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "lerobot"))  # erra_hub.hub.push.lerobot_home
+    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "lerobot")  # LeRobot's, in-process
     return cache

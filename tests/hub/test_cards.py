@@ -103,3 +103,23 @@ def test_coarse_method_follows_the_config():
     assert coarse_method(base | {"backbone": "tiny", "image_encoder": "x", "train_backbone": None})[
         1
     ].endswith("trained")
+
+
+def test_the_parameter_counts_are_loaded_once_per_weights_and_config(fine_dir, monkeypatch):
+    """The card's counts load the policy once; a second card of the same files reads them from the folder's
+    ``.cache`` (what the push after the evaluation renders), and other weights are counted again."""
+    import erra_hub.hub.cards as cards
+
+    first = cards.count_parameters(fine_dir)
+    assert first[0] == first[1] > 0  # every erra_fine parameter trains
+
+    def must_not_load(policy_dir):
+        raise AssertionError("counted again for the same files")
+
+    monkeypatch.setattr(cards, "_load_and_count", must_not_load)
+    assert cards.count_parameters(fine_dir) == first
+    assert [p.name for p in (fine_dir / ".cache").iterdir()] == ["erra_parameters.json"]
+    weights = fine_dir / "model.safetensors"
+    weights.write_bytes(weights.read_bytes() + b" ")  # other weights: the kept counts no longer apply
+    with pytest.raises(AssertionError, match="counted again"):
+        cards.count_parameters(fine_dir)

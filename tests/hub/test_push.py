@@ -93,3 +93,21 @@ def test_upload_errors_keep_their_detail_but_not_the_token(tmp_path, monkeypatch
     msg = str(e.value)
     assert "PermissionError" in msg and "403 Forbidden" in msg and "ask the org admin" in msg
     assert token not in msg and "local copy is kept" in msg
+
+
+@pytest.mark.parametrize("env", [{}, {"HF_HOME": "/tmp/a-hf-home"}, {"HF_LEROBOT_HOME": "~/a-lerobot-home"}])
+def test_lerobot_home_is_lerobots_own(env):
+    """``lerobot_home`` (computed without importing LeRobot) is the folder LeRobot itself reads datasets from."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import lerobot.utils.constants as c; from erra_hub.hub.push import lerobot_home; "
+        "print(c.HF_LEROBOT_HOME == lerobot_home(), lerobot_home())"
+    )
+    base = {k: v for k, v in os.environ.items() if k not in ("HF_HOME", "HF_LEROBOT_HOME")}
+    out = subprocess.run(
+        [sys.executable, "-c", script], env={**base, **env}, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split()[0] == "True", out.stdout

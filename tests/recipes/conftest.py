@@ -138,7 +138,8 @@ def install_fakes(tmp_path, monkeypatch, fake: FakeCommands) -> FakeCommands:
 
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
     monkeypatch.setattr(hf_constants, "HF_HUB_CACHE", str(tmp_path / "hub"))
-    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "lerobot")
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "lerobot"))  # erra_hub.hub.push.lerobot_home
+    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "lerobot")  # LeRobot's, in-process
     monkeypatch.setattr(RecipeRunner, "_run", lambda self, cmd, log, env=None: fake(cmd, log, env))
     return fake
 
