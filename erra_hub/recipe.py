@@ -593,12 +593,9 @@ class RecipeRunner:
                     self.out / "logs" / f"evaluate_{name}.log",
                 )
             )
-        # Two runs at a time: one run's start-up (imports, loading the policies in its workers) and its last
-        # trials leave cores idle that the other run's trials fill.
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            jobs = [pool.submit(self._run, cmd, log, {"HF_HUB_OFFLINE": "1"}) for cmd, log in runs]
-        for job in jobs:
-            job.result()
+        # One run after the other: each run's workers take the cores.
+        for cmd, log in runs:
+            self._run(cmd, log, {"HF_HUB_OFFLINE": "1"})
         # Re-render the model cards now that the report exists (the datasets are unchanged).
         self.stage_push(datasets=False)
 

@@ -24,7 +24,6 @@ train_coarse:
     save_freq: 1600
     log_freq: 100
     num_workers: 1  # a loader process: the planner trains alone on 2 cores once the motor policy is done
-    dataloader_multiprocessing_context: fork  # LeRobot's default (spawn) re-imports torch in the loader; no video here
 train_fine:
   bc_args:
     policy.encoder: heightmap
@@ -35,7 +34,7 @@ train_fine:
     steps: 2000
     save_freq: 2000
     log_freq: 100
-    num_workers: 0  # a loader process here took more from the planner training beside it than it saved (bench_train_stage.py)
+    num_workers: 0
   ppo_args: {}
 push:
   coarse_repo_id: lab/erra-coarse

@@ -386,24 +386,3 @@ def test_a_new_world_version_generates_the_data_again_and_retrains(fake_recipe, 
     assert "--overwrite=true" in generate and "--resume=true" not in generate
     ran = {c[0].rsplit("/", 1)[-1] for c in fake.commands}
     assert {"erra-train-coarse", "lerobot-train", "erra-eval"} <= ran
-
-
-def test_the_extra_evaluation_runs_beside_the_main_one(fake_recipe, monkeypatch):
-    """The evaluate stage runs its erra-eval runs two at a time: the main run and MICRO's extra one are under
-    way together (a barrier that both must reach; run one after the other, it times out)."""
-    import threading
-    from pathlib import Path
-
-    fake, make = fake_recipe
-    runner = make(MICRO)
-    runner.run("generate", "push")
-    both = threading.Barrier(2, timeout=20)
-
-    def run(self, cmd, log, env=None):
-        if Path(cmd[0]).name == "erra-eval":
-            both.wait()
-        fake(cmd, log, env)
-
-    monkeypatch.setattr(RecipeRunner, "_run", run)
-    runner.run("evaluate", "evaluate")
-    assert (runner.eval_dir() / "report.json").is_file() and (runner.eval_dir() / "unseen" / "report.json").is_file()

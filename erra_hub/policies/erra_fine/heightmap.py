@@ -112,10 +112,7 @@ class ErraFineHeightmapNetwork(nn.Module):
         if not self.config.use_tactile:
             tactile = torch.zeros_like(tactile)
         g = self.g_mlp(torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1))
-        f = torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1)
-        # channels_last input: oneDNN's convolutions on these 16-channel maps run ~1.2x faster per training step
-        # (docs/motor.md); the weights keep the default layout, so checkpoints are unchanged.
-        f = self.conv1(f.contiguous(memory_format=torch.channels_last))
+        f = self.conv1(torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1))
         gamma, beta = self.film(g).chunk(2, dim=1)
         f = self.conv2(f * (1 + gamma[..., None, None]) + beta[..., None, None])  # (B, ch, X_BINS, Y_BINS)
         for block in self.context:
