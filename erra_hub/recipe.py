@@ -575,27 +575,27 @@ class RecipeRunner:
             f"--seed-start={e.seed_start}",
             f"--agent={e.agent}",  # the extra runs measure the same agent (its own flag may override it)
         ]
-        runs = [
-            (
-                [*base, f"--split={e.split}", f"--perturbation={e.perturbation}", f"--out={self.eval_dir()}"],
-                self.out / "logs" / "evaluate.log",
-            )
-        ]
+        self._run(
+            [
+                *base,
+                f"--split={e.split}",
+                f"--perturbation={e.perturbation}",
+                f"--out={self.eval_dir()}",
+            ],
+            self.out / "logs" / "evaluate.log",
+            env={"HF_HUB_OFFLINE": "1"},
+        )
         for extra in e.extra:
             extra = dict(extra)
             name = extra.pop("name")
             # erra-eval's switches (--plan-only) are argparse flags: true -> the bare flag, false -> absent.
             switches = [f"--{k}" for k, v in extra.items() if v is True]
             extra = {k: v for k, v in extra.items() if not isinstance(v, bool)}
-            runs.append(
-                (
-                    [*base, *cli_flags(extra), *switches, f"--out={self.eval_dir() / name}"],
-                    self.out / "logs" / f"evaluate_{name}.log",
-                )
+            self._run(
+                [*base, *cli_flags(extra), *switches, f"--out={self.eval_dir() / name}"],
+                self.out / "logs" / f"evaluate_{name}.log",
+                env={"HF_HUB_OFFLINE": "1"},
             )
-        # One run after the other: each run's workers take the cores.
-        for cmd, log in runs:
-            self._run(cmd, log, {"HF_HUB_OFFLINE": "1"})
         # Re-render the model cards now that the report exists (the datasets are unchanged).
         self.stage_push(datasets=False)
 
