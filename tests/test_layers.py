@@ -6,7 +6,7 @@
 
 Each room imports only the rooms listed for it below; ``datasets``, ``rl`` and ``eval`` are siblings that do
 not import each other; ``rl`` and ``eval`` are where policies meet environments. ``progress``,
-``digests`` and ``commands`` are pure-Python utilities beside ``core`` that every room may use.
+``digests``, ``checkpoints`` and ``commands`` are pure-Python utilities beside ``core`` that every room may use.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "erra_hub"
-FLOOR = {"core", "progress", "digests", "commands"}
+FLOOR = {"core", "progress", "digests", "checkpoints", "commands"}
 # ``import erra_hub`` (the package root, which registers the envs) counts as importing ``envs``.
 ROOT = "__init__"
 
@@ -24,6 +24,7 @@ ALLOWED: dict[str, set[str]] = {
     "core": set(),
     "progress": set(),
     "digests": set(),
+    "checkpoints": {"digests"},
     "commands": set(),
     "sim": {"core"},
     "tasks": {"core", "sim"},
