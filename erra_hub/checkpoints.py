@@ -1,7 +1,8 @@
 """A saved checkpoint (a policy folder or a hub id), read without loading it: its config and its weights' hash.
 
-Pure Python and ``huggingface_hub``: no LeRobot, torch or peft import (those take ~10 s per process), so a
-driver process can check its inputs and name its results while only its workers load the policies.
+Pure Python and ``huggingface_hub``: no LeRobot, torch or peft import (what that costs a process:
+docs/results/bench/bench_startup.md), so a driver process can check its inputs and name its results while
+only its workers load the policies.
 """
 
 from __future__ import annotations

@@ -95,8 +95,8 @@ def check_sides(cfg: EvalConfig) -> dict:
     """The run's ``variant`` info, from the two sides' saved ``config.json`` alone (no weights loaded).
 
     Raises ValueError on a checkpoint of the wrong type, or a planner whose ``plan_mode`` is not the agent's.
-    Reading the configs takes well under a second, where loading the policies (the LeRobot, peft and
-    transformers imports, then the weights) takes ~10 s: the driver checks with this and only the workers load.
+    Loading the policies costs a process the LeRobot, peft and transformers imports and the weights
+    (docs/results/bench/bench_startup.md): the driver checks with this, and only the workers load.
     """
     from erra_hub.checkpoints import read_policy_config
 

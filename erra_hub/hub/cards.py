@@ -45,7 +45,7 @@ def count_parameters(policy_dir: Path) -> tuple[int, int]:
 
     The counts are kept in ``<policy_dir>/.cache/erra_parameters.json`` under the sha256 of ``config.json``
     and ``model.safetensors``: a card rendered again for the same files (the push after the evaluation)
-    reads them instead of paying the ~10 s of LeRobot imports and loading.
+    reads them instead of importing LeRobot and loading the policy (docs/results/bench/bench_startup.md).
     """
     from erra_hub.digests import WEIGHTS_FILE, file_sha256
 

@@ -72,7 +72,8 @@ def hub_cache() -> Path:
 
 def lerobot_home() -> Path:
     """Where ``LeRobotDataset(repo_id)`` looks first: LeRobot's ``HF_LEROBOT_HOME``, computed as
-    ``lerobot.utils.constants`` computes it (importing LeRobot would cost a dataset push ~10 s of its ~12)."""
+    ``lerobot.utils.constants`` computes it (importing LeRobot was most of a dataset push:
+    docs/results/bench/bench_startup.md)."""
     from huggingface_hub import constants
 
     return Path(os.getenv("HF_LEROBOT_HOME", Path(constants.HF_HOME) / "lerobot")).expanduser()
