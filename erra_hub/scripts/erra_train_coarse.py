@@ -88,6 +88,7 @@ def apply_erra_defaults(cfg, argv: list[str]) -> None:
 
 def main() -> None:
     import erra_hub.policies  # noqa: F401  (registers erra_coarse)
+    import erra_hub.policies.processing  # noqa: F401  (its steps: a resumed run's saved pre-processor names them)
 
     argv = sys.argv[1:]
     if (

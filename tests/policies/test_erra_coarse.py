@@ -773,6 +773,12 @@ def test_erra_train_coarse_resumes_an_interrupted_run(coarse_dataset_root, tmp_p
     os.symlink("000002", out / "checkpoints" / "last")
     last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     monkeypatch.setattr(sys, "argv", ["erra-train-coarse", f"--config_path={last}", "--resume=true"])
+    # As in a fresh process: the saved pre-processor names the depth step before any policy code that
+    # imports it has run (the paper_cpu suite's planners once failed to resume on exactly this).
+    from lerobot.processor import ProcessorStepRegistry
+
+    monkeypatch.delitem(ProcessorStepRegistry._registry, "erra_depth_to_metres")
+    monkeypatch.delitem(sys.modules, "erra_hub.policies.processing")
     erra_train_coarse.main()
     assert json.loads(last.read_text())["steps"] == 3
     assert (out / "checkpoints" / "last").resolve().name == "000003"
