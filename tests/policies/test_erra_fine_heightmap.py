@@ -82,3 +82,59 @@ def test_joint_xy_bc_learns_the_target_cell():
     assert loss.item() < 0.7 * first and info["loss_x"] == info["loss_y"]
     a = policy.act(depth[:, 0].numpy(), ["Grasp an object"] * 4, np.zeros(4))
     assert (a[:, :2] == [7, 9]).all()
+
+
+def test_shift_heightmap_moves_content_and_zero_fills():
+    from erra_hub.policies.erra_fine.heightmap import shift_heightmap
+
+    hm = torch.zeros(3, 1, 10, 12)
+    hm[:, 0, 5, 7] = 1.0
+    out = shift_heightmap(hm, torch.tensor([[2, -3], [0, 0], [6, 0]]))
+    assert out.shape == hm.shape
+    assert out[0, 0, 7, 4] == 1.0 and out[0].sum() == 1.0
+    assert torch.equal(out[1], hm[1])
+    assert out[2].sum() == 0.0  # moved off the grid: dropped, nothing wraps round
+
+
+def test_random_shift_moves_the_target_with_the_heightmap_and_keeps_it_on_the_grid():
+    from erra_hub.policies.erra_fine.heightmap import CELLS_PER_BIN, shift_heightmap
+
+    torch.manual_seed(0)
+    nx, ny = ACTION_NVEC[:2]
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", augment_shift_bins=3))
+    target = torch.tensor([[0, 0, 1, 2, 1], [nx - 1, ny - 1, 0, 3, 0], [10, 15, 2, 5, 1]]).repeat(100, 1)
+    shift, moved = policy._random_shift(target)
+    assert shift.abs().max() == 3 and torch.equal(moved[:, 2:], target[:, 2:])
+    assert (moved[:, 0] >= 0).all() and (moved[:, 0] < nx).all()
+    assert (moved[:, 1] >= 0).all() and (moved[:, 1] < ny).all()
+    assert (shift[0::3] >= 0).all() and (shift[1::3] <= 0).all()  # corners only shift inwards
+    assert set(shift[2::3, 0].tolist()) == set(range(-3, 4))  # every shift in range is drawn
+    # the heightmap's blob at the target bin ends up at the moved target's bin
+    hm = torch.zeros(len(target), 1, nx * CELLS_PER_BIN, ny * CELLS_PER_BIN)
+    hm[torch.arange(len(target)), 0, target[:, 0] * CELLS_PER_BIN, target[:, 1] * CELLS_PER_BIN] = 1.0
+    flat = shift_heightmap(hm, shift * CELLS_PER_BIN).flatten(1).argmax(1)
+    cells = torch.stack([flat // (ny * CELLS_PER_BIN), flat % (ny * CELLS_PER_BIN)], 1) // CELLS_PER_BIN
+    assert torch.equal(cells, moved[:, :2])
+
+
+def test_shift_augmentation_is_training_only_and_validated():
+    import pytest
+
+    torch.manual_seed(0)
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", augment_shift_bins=2))
+    depth = torch.from_numpy(np.random.default_rng(0).uniform(0.8, 0.95, (4, 1, 240, 320)).astype(np.float32))
+    batch = {
+        "observation.images.depth": depth,
+        "observation.state": torch.zeros(4, 1),
+        "observation.action_language": ["Grasp an object"] * 4,
+        "action": torch.tensor([[7.0, 9.0, 1.0, 2.0, 1.0]] * 4),
+    }
+    policy.train()
+    train_losses = {round(policy.forward(batch)[0].item(), 6) for _ in range(5)}
+    assert len(train_losses) > 1  # a new shift per call
+    policy.eval()
+    assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(3)}) == 1
+    with pytest.raises(ValueError, match="augment_shift_bins must be >= 0"):
+        ErraFineConfig(encoder="heightmap", augment_shift_bins=-1)
+    with pytest.raises(ValueError, match="needs encoder='heightmap'"):
+        ErraFineConfig(encoder="image", augment_shift_bins=2)

@@ -83,6 +83,10 @@ class ErraFineConfig(PreTrainedConfig):
     # connections. They widen each bin's view from about +-5 cm to about +-(5 + 2 * sum) cm: a cut puts the
     # hand a blade length (~12 cm) away from the object, which a bin must see to fire. () = none.
     heightmap_context_dilations: tuple[int, ...] = (2, 4)
+    # heightmap encoder only, BC only: each training sample's heightmap is translated by a random whole
+    # number of x/y bins (up to this many each way, zero-filled, never moving the target off the grid) and
+    # its x/y target with it, as Transporter's augmentation; 0 = off. Inference never shifts.
+    augment_shift_bins: int = 0
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -127,6 +131,10 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(
                 f"heightmap_context_dilations must be >= 1, got {self.heightmap_context_dilations}"
             )
+        if self.augment_shift_bins < 0:
+            raise ValueError(f"augment_shift_bins must be >= 0, got {self.augment_shift_bins}")
+        if self.augment_shift_bins and self.encoder != "heightmap":
+            raise ValueError("augment_shift_bins needs encoder='heightmap' (it shifts the heightmap)")
         if self.depth_unit not in DEPTH_UNITS:
             raise ValueError(f"depth_unit must be one of {DEPTH_UNITS}, got {self.depth_unit!r}")
         if self.encoder not in ("image", "heightmap"):

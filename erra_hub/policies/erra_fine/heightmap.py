@@ -18,6 +18,7 @@ The projection lives in ``erra_hub.policies.heightmap`` (shared with the planner
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from erra_hub.core.actions import X_BINS, Y_BINS
@@ -25,6 +26,25 @@ from erra_hub.policies.heightmap import (
     CELLS_PER_BIN,
     HeightmapProjector,
 )
+
+
+def shift_heightmap(hm: Tensor, shift_cells: Tensor) -> Tensor:
+    """(B, C, H, W) maps, each translated by its row of ``shift_cells`` (B, 2) ints, zero-filled.
+
+    What stood at cell (i, j) of sample b stands at (i + dx_b, j + dy_b) afterwards; what leaves the
+    grid is dropped.
+    """
+    s = int(shift_cells.abs().max()) if shift_cells.numel() else 0
+    if s == 0:
+        return hm
+    h, w = hm.shape[-2:]
+    padded = F.pad(hm, (s, s, s, s))
+    return torch.stack(
+        [
+            padded[b, :, s - dx : s - dx + h, s - dy : s - dy + w]
+            for b, (dx, dy) in enumerate(shift_cells.tolist())
+        ]
+    )
 
 
 class _SpatialActionHead(nn.Module):
@@ -106,9 +126,16 @@ class ErraFineHeightmapNetwork(nn.Module):
     def normalize_depth(self, depth_m: Tensor) -> Tensor:
         return self.project(depth_m)
 
-    def encode(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor) -> Tensor:
-        """(B, X_BINS*Y_BINS + hidden): the spatial x/y logits, then the trunk features."""
+    def encode(
+        self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor, shift_bins: Tensor | None = None
+    ) -> Tensor:
+        """(B, X_BINS*Y_BINS + hidden): the spatial x/y logits, then the trunk features.
+
+        ``shift_bins`` (B, 2) ints: translate each heightmap by that many x/y bins first (BC augmentation).
+        """
         hm = self.project(depth_m)
+        if shift_bins is not None:
+            hm = shift_heightmap(hm, shift_bins * CELLS_PER_BIN)
         if not self.config.use_tactile:
             tactile = torch.zeros_like(tactile)
         g = self.g_mlp(torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1))
@@ -122,10 +149,10 @@ class ErraFineHeightmapNetwork(nn.Module):
         pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
         return torch.cat([xy.flatten(1), self.trunk(torch.cat([pooled, g], dim=1))], dim=1)
 
-    def forward(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor):
+    def forward(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor, shift_bins: Tensor | None = None):
         from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
 
-        latent = self.encode(depth_m, token_ids, tactile)
+        latent = self.encode(depth_m, token_ids, tactile, shift_bins)
         return ErraFineOutput(
             logits=self.action_head(latent),
             value=self.value_head(latent),

@@ -215,7 +215,11 @@ class ErraFinePolicy(PreTrainedPolicy):
         if target.ndim == 3:  # (B, 1, 5) when an action horizon of 1 is requested
             target = target[:, 0]
         target = self._check_action_bins(target)
-        out = self.model(depth, ids, tactile)
+        if self.training and self.config.augment_shift_bins > 0:
+            shift, target = self._random_shift(target)
+            out = self.model(depth, ids, tactile, shift_bins=shift)
+        else:
+            out = self.model(depth, ids, tactile)
         logits = self.model.split_logits(out.logits)
         losses = [
             F.cross_entropy(lg, self._soft_target(i, target[:, i], lg.shape[1]))
@@ -232,6 +236,21 @@ class ErraFinePolicy(PreTrainedPolicy):
         info |= {f"acc_{n}": float(c) for n, c in zip(ACTION_NAMES, correct.float().mean(0), strict=True)}
         info["acc_all"] = float(correct.all(1).float().mean())
         return loss, info
+
+    def _random_shift(self, target: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, 2) random x/y bin shifts within +-augment_shift_bins that keep each target on the grid,
+        and the targets shifted by them (the heightmap moves with its target)."""
+        s = self.config.augment_shift_bins
+        shifts = []
+        for coord in (0, 1):
+            t, n = target[:, coord], self.config.action_nvec[coord]
+            lo, hi = (-t).clamp(min=-s), (n - 1 - t).clamp(max=s)
+            u = torch.rand(t.shape, device=t.device)
+            shifts.append(lo + (u * (hi - lo + 1)).floor().long().clamp(max=hi - lo))
+        shift = torch.stack(shifts, dim=1)
+        target = target.clone()
+        target[:, :2] += shift
+        return shift, target
 
     def _joint_xy(self, out: ErraFineOutput) -> Tensor | None:
         """The joint x/y logits when the network has them and ``joint_xy`` is on, else None."""
