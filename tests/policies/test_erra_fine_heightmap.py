@@ -138,3 +138,15 @@ def test_shift_augmentation_is_training_only_and_validated():
         ErraFineConfig(encoder="heightmap", augment_shift_bins=-1)
     with pytest.raises(ValueError, match="needs encoder='heightmap'"):
         ErraFineConfig(encoder="image", augment_shift_bins=2)
+
+
+def test_heightmap_channels_sets_the_width_and_old_configs_keep_16(tmp_path):
+    import pytest
+
+    wide = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_channels=24))
+    assert wide.model.conv1[0].out_channels == 24 and wide.model.xy_logits.in_channels == 24
+    wide.save_pretrained(tmp_path / "wide")
+    assert ErraFinePolicy.from_pretrained(tmp_path / "wide").model.conv1[0].out_channels == 24
+    assert ErraFineConfig(encoder="heightmap").heightmap_channels == 16  # the width of earlier checkpoints
+    with pytest.raises(ValueError, match="heightmap_channels must be >= 1"):
+        ErraFineConfig(encoder="heightmap", heightmap_channels=0)

@@ -87,6 +87,7 @@ class ErraFineConfig(PreTrainedConfig):
     # number of x/y bins (up to this many each way, zero-filled, never moving the target off the grid) and
     # its x/y target with it, as Transporter's augmentation; 0 = off. Inference never shifts.
     augment_shift_bins: int = 0
+    heightmap_channels: int = 16  # heightmap encoder only: feature channels of its convolutions
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -158,7 +159,14 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError("vocab has duplicate words")
         if self.max_language_tokens < 1:
             raise ValueError(f"max_language_tokens must be >= 1, got {self.max_language_tokens}")
-        for name in ("word_embedding_dim", "language_dim", "depth_latent_dim", "g_hidden_dim", "hidden_dim"):
+        for name in (
+            "word_embedding_dim",
+            "language_dim",
+            "depth_latent_dim",
+            "g_hidden_dim",
+            "hidden_dim",
+            "heightmap_channels",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_fc_layers < 1:

@@ -91,7 +91,7 @@ class ErraFineHeightmapNetwork(nn.Module):
         from erra_hub.policies.erra_fine.text_encoder import ActionLanguageEncoder
 
         self.config = config
-        ch = 16
+        ch = config.heightmap_channels
         self.project = HeightmapProjector()
         self.text_encoder = ActionLanguageEncoder(
             len(config.vocab), config.max_language_tokens, config.word_embedding_dim, config.language_dim
