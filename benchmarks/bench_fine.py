@@ -26,7 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import gymnasium as gym
@@ -76,6 +76,7 @@ def run_skill(
                     np.asarray(action).tolist(),
                     np.asarray(info["oracle_action"]).tolist(),
                     valid_targets_xy(env),
+                    scene_objects_xy(env),
                 )
             )
         obs, reward, term, trunc, info = env.step(action)
@@ -91,13 +92,26 @@ def valid_targets_xy(env: gym.Env) -> list[list[float]]:
     return [world.position(k)[:2].tolist() for k in dict.fromkeys(keys)]
 
 
+def scene_objects_xy(env: gym.Env) -> list[tuple[str, str, float, float]]:
+    """(class name, role, x, y) of every object in the scene: what a misplaced hand went to instead."""
+    world = env.unwrapped.world
+    return [(str(o.name), str(o.role), *map(float, world.position(k)[:2])) for k, o in world.objects.items()]
+
+
+WENT_TO_M = 0.03  # a commanded (x, y) this close to an object's centre "went to" it
+
+
 def primitive_errors(trace: list) -> list[dict]:
     """Per primitive: the policy's bins minus the oracle's, the commanded-position error in metres, and the
     distance from the commanded (x, y) to the nearest object the skill may act on."""
     rows = []
-    for k, (a, o, valid) in enumerate(trace):
+    for k, (a, o, valid, objects) in enumerate(trace):
         pa, po = action_to_pose(np.asarray(a)), action_to_pose(np.asarray(o))
         near = min((float(np.hypot(pa.x_m - x, pa.y_m - y)) for x, y in valid), default=None)
+        dist, name, role = min(
+            ((float(np.hypot(pa.x_m - x, pa.y_m - y)), n, r) for n, r, x, y in objects),
+            default=(None, "", ""),
+        )
         rows.append(
             {
                 "primitive": k,
@@ -107,6 +121,8 @@ def primitive_errors(trace: list) -> list[dict]:
                 "xy_error_m": float(np.hypot(pa.x_m - po.x_m, pa.y_m - po.y_m)),
                 "z_error_m": float(pa.z_m - po.z_m),
                 "nearest_valid_object_m": near,
+                # the object (any role) nearest the commanded (x, y), when within WENT_TO_M of it
+                "went_to": f"{name} ({role})" if dist is not None and dist < WENT_TO_M else None,
             }
         )
     return rows
@@ -141,6 +157,11 @@ def diagnosis(failures: list[dict]) -> dict:
                 for i, name in enumerate(ACTION_NAMES)
             },
         }
+    # where the first primitive of the failures that missed the oracle's cell went (an object's class and role)
+    went = [
+        p.get("went_to") or "no object" for p in first if abs(p["d_bins"][0]) > 1 or abs(p["d_bins"][1]) > 1
+    ]
+    out["first_went_to"] = dict(sorted(Counter(went).items(), key=lambda kv: (-kv[1], kv[0])))
     # the first primitive alone decides most skills (where the hand goes down)
     out["first_xy_within_1_bin"] = float(
         np.mean([abs(p["d_bins"][0]) <= 1 and abs(p["d_bins"][1]) <= 1 for p in first])
@@ -313,6 +334,19 @@ def markdown(report: dict) -> str:
                     lines.append(
                         f"| {skill} | {diag['failed']} | {key.split('_')[1]} | {d['xy_error_m_median']:.3f} | {other} | {shares} |"
                     )
+        for n in names:
+            lines += [
+                "",
+                f"{n}: where the first primitive of each failed episode that missed the oracle's cell by more than",
+                f"one bin went: the object within {WENT_TO_M * 100:.0f} cm of the commanded (x, y), by class and role.",
+                "",
+                "| skill | went to (count) |",
+                "|---|---|",
+            ]
+            for skill, r in skills.items():
+                went = r["policies"][n]["diagnosis"].get("first_went_to")
+                if went:
+                    lines.append(f"| {skill} | {', '.join(f'{k}: {v}' for k, v in went.items())} |")
     if "throughput" in report:
         lines += [
             "",
