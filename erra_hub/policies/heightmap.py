@@ -24,15 +24,19 @@ HEIGHTMAP_UNIT_M = 0.1  # HeightmapProjector's output is height / HEIGHTMAP_UNIT
 
 
 class HeightmapProjector(nn.Module):
-    """(B, 1, H, W) depth metres -> (B, 1, X_BINS*2, Y_BINS*2) heights above the table / HEIGHTMAP_UNIT_M."""
+    """(B, 1, H, W) depth metres -> (B, 1, X_BINS*c, Y_BINS*c) heights above the table / HEIGHTMAP_UNIT_M,
+    with c = ``cells_per_bin`` (default ``CELLS_PER_BIN``: 1 cm cells)."""
 
-    def __init__(self):
+    def __init__(self, cells_per_bin: int = CELLS_PER_BIN):
         super().__init__()
+        if cells_per_bin < 1:
+            raise ValueError(f"cells_per_bin must be >= 1, got {cells_per_bin}")
         self.register_buffer(
             "cam2world", torch.tensor(camera_to_world(), dtype=torch.float32), persistent=False
         )
-        self.nx, self.ny = X_BINS * CELLS_PER_BIN, Y_BINS * CELLS_PER_BIN
-        self.cell = X_STEP / CELLS_PER_BIN
+        self.cells_per_bin = cells_per_bin
+        self.nx, self.ny = X_BINS * cells_per_bin, Y_BINS * cells_per_bin
+        self.cell = X_STEP / cells_per_bin
         self.x0, self.y0 = X_MIN - X_STEP / 2, Y_MIN - Y_STEP / 2
         self._rays: dict[tuple, Tensor] = {}
 
@@ -44,7 +48,8 @@ class HeightmapProjector(nn.Module):
         return self._rays[key]
 
     def forward(self, depth_m: Tensor) -> Tensor:
-        if depth_m.shape[-1] > 160:  # every other pixel: still ~2 points per 1 cm cell, 4x cheaper
+        if depth_m.shape[-1] > 160 and self.cells_per_bin <= CELLS_PER_BIN:
+            # every other pixel: still ~2 points per 1 cm cell, 4x cheaper (finer cells keep every pixel)
             depth_m = depth_m[:, :, ::2, ::2]
         b, _, h, w = depth_m.shape
         d = depth_m[:, 0]

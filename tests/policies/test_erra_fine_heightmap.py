@@ -97,7 +97,8 @@ def test_shift_heightmap_moves_content_and_zero_fills():
 
 
 def test_random_shift_moves_the_target_with_the_heightmap_and_keeps_it_on_the_grid():
-    from erra_hub.policies.erra_fine.heightmap import CELLS_PER_BIN, shift_heightmap
+    from erra_hub.policies.erra_fine.heightmap import shift_heightmap
+    from erra_hub.policies.heightmap import CELLS_PER_BIN
 
     torch.manual_seed(0)
     nx, ny = ACTION_NVEC[:2]
@@ -150,3 +151,37 @@ def test_heightmap_channels_sets_the_width_and_old_configs_keep_16(tmp_path):
     assert ErraFineConfig(encoder="heightmap").heightmap_channels == 16  # the width of earlier checkpoints
     with pytest.raises(ValueError, match="heightmap_channels must be >= 1"):
         ErraFineConfig(encoder="heightmap", heightmap_channels=0)
+
+
+def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
+    """heightmap_cells_per_bin=4 (0.5 cm cells) projects every pixel onto a grid twice as fine, pools to the
+    same 2 cm action bins, and a BC step runs on it."""
+    import pytest
+
+    from erra_hub.policies.heightmap import HeightmapProjector
+
+    depth = torch.full((2, 1, 240, 320), 0.9)  # a smooth surface: heights change little within a cell
+    coarse, fine = HeightmapProjector(2)(depth), HeightmapProjector(4)(depth)
+    assert coarse.shape[-2:] == (ACTION_NVEC[0] * 2, ACTION_NVEC[1] * 2)
+    assert fine.shape[-2:] == (ACTION_NVEC[0] * 4, ACTION_NVEC[1] * 4)
+    # a 1 cm cell is four 0.5 cm cells: the highest of those four is the 1 cm cell's height, within the
+    # surface's slope over a cell (0.05 = 5 mm)
+    pooled = torch.nn.functional.max_pool2d(fine, 2)
+    both = (coarse > 0) & (pooled > 0)
+    assert both.float().mean() > 0.3
+    assert torch.allclose(pooled[both], coarse[both], atol=0.05)
+    assert not torch.allclose(HeightmapProjector(4)(depth * 1.02), fine, atol=0.05)  # it does see the depth
+    torch.manual_seed(0)
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_cells_per_bin=4))
+    batch = {
+        "observation.images.depth": depth,
+        "observation.state": torch.zeros(2, 1),
+        "observation.action_language": ["Grasp an object"] * 2,
+        "action": torch.tensor([[7.0, 9.0, 1.0, 2.0, 1.0]] * 2),
+    }
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    assert torch.isfinite(loss)
+    assert policy.act(depth[:, 0].numpy(), ["Grasp an object"] * 2, np.zeros(2)).shape == (2, 5)
+    with pytest.raises(ValueError, match="cells_per_bin must be >= 1"):
+        HeightmapProjector(0)

@@ -88,6 +88,9 @@ class ErraFineConfig(PreTrainedConfig):
     # its x/y target with it, as Transporter's augmentation; 0 = off. Inference never shifts.
     augment_shift_bins: int = 0
     heightmap_channels: int = 16  # heightmap encoder only: feature channels of its convolutions
+    # heightmap encoder only: heightmap cells per 2 cm action bin along x and y (2: 1 cm cells; 4: 0.5 cm cells,
+    # every depth pixel projected, about 4x the cost of the first convolutions)
+    heightmap_cells_per_bin: int = 2
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -166,6 +169,7 @@ class ErraFineConfig(PreTrainedConfig):
             "g_hidden_dim",
             "hidden_dim",
             "heightmap_channels",
+            "heightmap_cells_per_bin",
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

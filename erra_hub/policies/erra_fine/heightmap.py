@@ -23,7 +23,6 @@ from torch import Tensor, nn
 
 from erra_hub.core.actions import X_BINS, Y_BINS
 from erra_hub.policies.heightmap import (
-    CELLS_PER_BIN,
     HeightmapProjector,
 )
 
@@ -92,7 +91,8 @@ class ErraFineHeightmapNetwork(nn.Module):
 
         self.config = config
         ch = config.heightmap_channels
-        self.project = HeightmapProjector()
+        cells = config.heightmap_cells_per_bin
+        self.project = HeightmapProjector(cells)
         self.text_encoder = ActionLanguageEncoder(
             len(config.vocab), config.max_language_tokens, config.word_embedding_dim, config.language_dim
         )
@@ -104,7 +104,7 @@ class ErraFineHeightmapNetwork(nn.Module):
         self.conv2 = nn.Sequential(
             nn.Conv2d(ch, ch, 3, padding=1),
             nn.ReLU(),
-            nn.AvgPool2d(CELLS_PER_BIN),
+            nn.AvgPool2d(cells),
             nn.Conv2d(ch, ch, 3, padding=1),
             nn.ReLU(),
         )
@@ -118,7 +118,7 @@ class ErraFineHeightmapNetwork(nn.Module):
         rest = sum(config.action_nvec[2:])
         self.action_head = _SpatialActionHead(n_map, config.hidden_dim, rest)
         self.value_head = _ValueHead(n_map, config.hidden_dim)
-        nx, ny = X_BINS * CELLS_PER_BIN, Y_BINS * CELLS_PER_BIN
+        nx, ny = X_BINS * cells, Y_BINS * cells
         gx = torch.linspace(-1, 1, nx).view(nx, 1).expand(nx, ny)
         gy = torch.linspace(-1, 1, ny).view(1, ny).expand(nx, ny)
         self.register_buffer("coords", torch.stack([gx, gy]).unsqueeze(0), persistent=False)
@@ -135,7 +135,7 @@ class ErraFineHeightmapNetwork(nn.Module):
         """
         hm = self.project(depth_m)
         if shift_bins is not None:
-            hm = shift_heightmap(hm, shift_bins * CELLS_PER_BIN)
+            hm = shift_heightmap(hm, shift_bins * self.project.cells_per_bin)
         if not self.config.use_tactile:
             tactile = torch.zeros_like(tactile)
         g = self.g_mlp(torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1))
