@@ -5,7 +5,7 @@
         --fine outputs/quickstart/train_fine/bc/checkpoints/last/pretrained_model \
         --episodes-per-task 10 --trials-per-task 5 --out outputs/bench_stages
 
-For each tree (the older checkout first, then this one, ``--reps`` times) it runs, in a fresh process
+``--stages generate`` (or ``evaluate``) times one stage only. For each tree (the older checkout first, then this one, ``--reps`` times) it runs, in a fresh process
 with ``PYTHONPATH`` set to the tree, the commands the quickstart's stages run:
 
 - ``generate``: ``erra-generate --dataset=both --tasks=all --split=train --workers=2`` (both datasets from
@@ -78,8 +78,11 @@ def run_tree(
     shutil.rmtree(work / "eval", ignore_errors=True)
     seen = [*base, "--agent=erra", "--split=seen", f"--out={work / 'eval' / 'seen'}"]
     uvn = [*base, "--split=unseen_verb_noun", "--plan-only", f"--out={work / 'eval' / 'uvn'}"]
-    res = {"generate_s": _timed(gen, tree, log)}
-    res["evaluate_s"] = _timed(seen, tree, log) + _timed(uvn, tree, log)
+    res = {}
+    if "generate" in args.stages:
+        res["generate_s"] = _timed(gen, tree, log)
+    if "evaluate" in args.stages:
+        res["evaluate_s"] = _timed(seen, tree, log) + _timed(uvn, tree, log)
     shutil.rmtree(root, ignore_errors=True)
     return res
 
@@ -103,8 +106,15 @@ def main() -> None:
     ap.add_argument("--episodes-per-task", type=int, default=10)
     ap.add_argument("--trials-per-task", type=int, default=5)
     ap.add_argument("--reps", type=int, default=1)
+    ap.add_argument(
+        "--stages", default="generate,evaluate", help="comma-separated: generate, evaluate (default both)"
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_stages"))
     args = ap.parse_args()
+    args.stages = [s.strip() for s in args.stages.split(",") if s.strip()]
+    if not args.stages or set(args.stages) - {"generate", "evaluate"}:
+        raise SystemExit(f"--stages: generate and/or evaluate, got {args.stages}")
+    keys = [f"{s}_s" for s in ("generate", "evaluate") if s in args.stages]
     for p in (args.coarse, args.fine, args.baseline_tree / "erra_hub"):
         if not p.exists():
             raise SystemExit(f"not found: {p}")
@@ -126,11 +136,8 @@ def main() -> None:
                 r = run_tree(tree, *models[name], args, Path(tmp) / name, log, pythons[name])
                 runs[name].append(r)
                 print(f"[bench_stages] rep {rep + 1} {name} ({tree}): {r}", flush=True)
-    med = {
-        k: {s: statistics.median(r[s] for r in v) for s in ("generate_s", "evaluate_s")}
-        for k, v in runs.items()
-    }
-    speedup = {s: med["baseline"][s] / med["current"][s] for s in ("generate_s", "evaluate_s")}
+    med = {k: {s: statistics.median(r[s] for r in v) for s in keys} for k, v in runs.items()}
+    speedup = {s: med["baseline"][s] / med["current"][s] for s in keys}
     report = {
         "command": " ".join(["python", "benchmarks/bench_stages.py", *sys.argv[1:]]),
         "machine": f"{os.cpu_count()} CPUs",
@@ -154,7 +161,7 @@ def main() -> None:
         "| stage | baseline s | this tree s | speed-up |",
         "|---|---|---|---|",
     ]
-    for s in ("generate_s", "evaluate_s"):
+    for s in keys:
         md.append(f"| {s[:-2]} | {med['baseline'][s]:.1f} | {med['current'][s]:.1f} | {speedup[s]:.2f}x |")
     md += ["", "Target (issue 16): each >= 1.6x."]
     (args.out / "bench_stages.md").write_text("\n".join(md) + "\n")

@@ -36,6 +36,7 @@ from erra_hub.datasets.spec import (
     default_repo_id,
     make_parts,
     shard_parts,
+    work_order,
 )
 from erra_hub.tasks import resolve_task_ids
 
@@ -325,13 +326,50 @@ class _Progress:
         self.bar.close()
 
 
+class _Workers:
+    """The run's spawned worker processes: started when first needed, kept from the parts to the merge.
+
+    A fresh interpreter spends seconds importing LeRobot and ``datasets``; the merge reuses the processes
+    that wrote the parts instead of starting its own.
+    """
+
+    def __init__(self, n: int):
+        self.n = n  # at most this many processes
+        self.pool: ProcessPoolExecutor | None = None
+        self.queue = None
+
+    def get(self, needed: int) -> ProcessPoolExecutor:
+        """The pool; started with ``min(n, needed)`` processes if none runs yet."""
+        if self.pool is None:
+            ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no forked PyBullet/torch state
+            self.queue = ctx.Queue()
+            self.pool = ProcessPoolExecutor(
+                max(1, min(self.n, needed)),
+                mp_context=ctx,
+                initializer=_init_worker,
+                initargs=(self.queue, os.getpid()),
+            )
+        return self.pool
+
+    def stop(self) -> None:
+        """Stops the workers now (an interrupt or a failure)."""
+        if self.pool is not None:
+            stop_pool(self.pool)
+            self.pool = None
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True)
+            self.pool = None
+
+
 def _run_parts(
-    spec: GenerationSpec, layout: Layout, todo: list[Part], workers: int, progress: _Progress
+    spec: GenerationSpec, layout: Layout, todo: list[Part], workers: _Workers, progress: _Progress
 ) -> tuple[list[dict], float]:
-    """Writes ``todo``; returns the part ledgers and the peak worker RSS (MB)."""
+    """Writes ``todo``, in this order; returns the part ledgers and the peak worker RSS (MB)."""
     from erra_hub.datasets.parts import write_part
 
-    if workers == 1:
+    if min(workers.n, len(todo)) == 1:
         from erra_hub.sim.world import World
 
         world = World()
@@ -340,8 +378,8 @@ def _run_parts(
         finally:
             world.close()
         return ledgers, peak_rss_mb()
-    ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no forked PyBullet/torch state
-    queue = ctx.Queue()
+    pool = workers.get(len(todo))
+    queue = workers.queue
     ledgers: list[dict] = []
 
     def drain() -> None:
@@ -351,9 +389,6 @@ def _run_parts(
             except queue_mod.Empty:
                 return
 
-    pool = ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_init_worker, initargs=(queue, os.getpid())
-    )
     try:
         pending = {pool.submit(_worker_part, spec.to_dict(), str(layout.root), p) for p in todo}
         while pending:
@@ -363,9 +398,8 @@ def _run_parts(
                 ledgers.append(fut.result())  # re-raises a worker's error or BrokenProcessPool
         drain()
     except BaseException:  # an interrupt or a failed part: the parts being written stay .tmp- (resume)
-        stop_pool(pool)
+        workers.stop()
         raise
-    pool.shutdown(wait=True)
     return ledgers, max((led.get("peak_rss_mb", 0.0) for led in ledgers), default=0.0)
 
 
@@ -392,7 +426,9 @@ def _per_task(ledgers: list[dict]) -> dict[str, dict]:
     return {k: dict(v) for k, v in out.items()}
 
 
-def _merge_kinds(spec: GenerationSpec, layout: Layout, parts: list[Part], command: str, workers: int) -> None:
+def _merge_kinds(
+    spec: GenerationSpec, layout: Layout, parts: list[Part], command: str, workers: _Workers
+) -> None:
     """Merges every kind; with two workers the kinds side by side, one process each.
 
     ``aggregate_datasets`` is single-threaded (most of it loading each part's metadata through
@@ -400,19 +436,18 @@ def _merge_kinds(spec: GenerationSpec, layout: Layout, parts: list[Part], comman
     """
     from erra_hub.datasets.merge import merge_kind
 
-    if workers <= 1:
+    if workers.pool is None and min(workers.n, len(spec.kinds)) == 1:
         for kind in spec.kinds:
             merge_kind(spec, layout, kind, parts, command, _versions())
         return
-    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+    pool = workers.get(len(spec.kinds))
     try:
         futures = [pool.submit(merge_kind, spec, layout, k, parts, command, _versions()) for k in spec.kinds]
         for fut in futures:
             fut.result()  # re-raises a MergeError or OSError of its kind
     except BaseException:
-        stop_pool(pool)
+        workers.stop()
         raise
-    pool.shutdown(wait=True)
 
 
 def generate(cfg: GenerateConfig, argv: list[str] | None = None) -> GenerateSummary:
@@ -436,29 +471,34 @@ def generate(cfg: GenerateConfig, argv: list[str] | None = None) -> GenerateSumm
         raise GenerateError(f"cannot write to {layout.root}: {e}") from e
     summary = GenerateSummary(root=layout.root, complete=already)
     if not already:
-        _generate_parts(cfg, spec, layout, mine, summary)
-        if cfg.num_shards > 1:
-            return summary
-        missing = [p for p in parts if not layout.is_committed(p)]
-        if missing:
-            raise GenerateError(
-                f"{len(missing)} parts are missing (first: {missing[0].name}); rerun with --resume"
-            )
+        workers = _Workers(cfg.workers)  # the same processes write the parts and merge
         try:
-            _merge_kinds(spec, layout, parts, cfg.command(), min(cfg.workers, len(spec.kinds)))
-        except MergeError as e:
-            raise GenerateError(f"merge failed: {e}") from e
-        except BrokenProcessPool as e:
-            raise GenerateError(
-                f"a merge process died (killed, or out of memory); the parts under {layout.parts} are intact: "
-                "rerun with --resume"
-            ) from e
-        except OSError as e:
-            raise GenerateError(
-                f"merge failed: {e}; the parts under {layout.parts} are intact: free space and rerun with --resume"
-            ) from e
-        shutil.rmtree(layout.work, ignore_errors=True)
-        summary.complete = True
+            _generate_parts(cfg, spec, layout, mine, summary, workers)
+            if cfg.num_shards > 1:
+                return summary
+            missing = [p for p in parts if not layout.is_committed(p)]
+            if missing:
+                raise GenerateError(
+                    f"{len(missing)} parts are missing (first: {missing[0].name}); rerun with --resume"
+                )
+            try:
+                _merge_kinds(spec, layout, parts, cfg.command(), workers)
+            except MergeError as e:
+                raise GenerateError(f"merge failed: {e}") from e
+            except BrokenProcessPool as e:
+                raise GenerateError(
+                    f"a merge process died (killed, or out of memory); the parts under {layout.parts} are intact: "
+                    "rerun with --resume"
+                ) from e
+            except OSError as e:
+                raise GenerateError(
+                    f"merge failed: {e}; the parts under {layout.parts} are intact: free space and rerun with --resume"
+                ) from e
+            shutil.rmtree(layout.work, ignore_errors=True)
+            summary.complete = True
+        finally:
+            workers.close()
+
     from erra_hub.datasets.merge import finished_ledger
 
     for kind in spec.kinds:
@@ -475,12 +515,17 @@ def generate(cfg: GenerateConfig, argv: list[str] | None = None) -> GenerateSumm
 
 
 def _generate_parts(
-    cfg: GenerateConfig, spec: GenerationSpec, layout: Layout, mine: list[Part], summary: GenerateSummary
+    cfg: GenerateConfig,
+    spec: GenerationSpec,
+    layout: Layout,
+    mine: list[Part],
+    summary: GenerateSummary,
+    workers: _Workers,
 ) -> None:
     from erra_hub.datasets.parts import clean_stale
 
     clean_stale(layout, mine)
-    todo = [p for p in mine if not layout.is_committed(p)]
+    todo = work_order([p for p in mine if not layout.is_committed(p)])
     summary.parts_skipped = len(mine) - len(todo)
     if not todo:
         return
@@ -494,7 +539,7 @@ def _generate_parts(
     )
     t0 = time.perf_counter()
     try:
-        ledgers, peak = _run_parts(spec, layout, todo, min(cfg.workers, max(len(todo), 1)), progress)
+        ledgers, peak = _run_parts(spec, layout, todo, workers, progress)
     except OSError as e:
         raise GenerateError(
             f"writing under {layout.root} failed: {e}. Every finished part under {layout.parts} stays "

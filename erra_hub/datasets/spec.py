@@ -127,6 +127,17 @@ def make_parts(spec: GenerationSpec) -> list[Part]:
     return parts
 
 
+# Longer tasks first: a short task is one skill, long and hybrid tasks chain several (hybrid the most).
+_FAMILY_WORK = {"hybrid": 0, "long": 1, "short": 2}
+
+
+def work_order(parts: list[Part]) -> list[Part]:
+    """The order in which workers take ``parts``: the longest first (hybrid, long, short; more episodes
+    before fewer), so that the run does not end with one worker on a long hybrid part while the others
+    idle. It changes when a part is written, never what it holds (parts are numbered by ``make_parts``)."""
+    return sorted(parts, key=lambda p: (_FAMILY_WORK[FAMILIES[p.task_id]], -p.num_episodes, p.index))
+
+
 def shard_parts(parts: list[Part], num_shards: int, shard_index: int) -> list[Part]:
     """Part ``i`` belongs to shard ``i % num_shards`` (round robin keeps shards balanced across tasks)."""
     if num_shards < 1:

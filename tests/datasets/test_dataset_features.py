@@ -17,7 +17,7 @@ from erra_hub.core.constants import (
 )
 from erra_hub.core.seeds import episode_seed
 from erra_hub.datasets.features import coarse_features, depth_to_mm, features_for, rollout_features
-from erra_hub.datasets.spec import GenerationSpec, Layout, make_parts, shard_parts
+from erra_hub.datasets.spec import GenerationSpec, Layout, make_parts, shard_parts, work_order
 
 
 def spec(**kw) -> GenerationSpec:
@@ -66,6 +66,21 @@ def test_parts_cover_every_episode_once_and_shards_partition_them():
         shard_parts(parts, 4, 4)
     assert [s.seed(i) for i in range(3)] == [episode_seed("train", i) for i in range(3)] == [0, 2, 4]
     assert spec(split="test", seed_start=10).seed(0) == 21
+
+
+def test_work_order_takes_the_longest_parts_first():
+    s = spec(
+        task_ids=("open_drawer", "clean_table", "clean_table_cut_object", "grasp_knife"), episodes_per_task=3
+    )
+    parts = make_parts(s)  # 2 per task: 2 episodes, then 1
+    order = work_order(parts)
+    assert sorted(order, key=lambda p: p.index) == parts  # the same parts, only reordered
+    assert [(p.task_id, p.num_episodes) for p in order] == [
+        ("clean_table_cut_object", 2), ("clean_table_cut_object", 1),  # hybrid
+        ("clean_table", 2), ("clean_table", 1),  # long
+        ("open_drawer", 2), ("grasp_knife", 2), ("open_drawer", 1), ("grasp_knife", 1),  # short
+    ]  # fmt: skip
+    assert [p.index for p in make_parts(s)] == list(range(8))  # numbering (and so content) unchanged
 
 
 def test_spec_round_trip_and_differences(tmp_path):

@@ -233,24 +233,31 @@ def test_failed_episodes_are_left_out_unless_kept(tmp_path, monkeypatch, keep):
 
 
 def test_two_workers_merge_the_kinds_side_by_side_into_the_same_data(tmp_path, monkeypatch):
-    """With 2 workers the two kinds are merged by two processes at once; the data equal a 1-worker merge."""
+    """With 2 workers the two kinds are merged by two processes at once, the processes that wrote the parts
+    (one pool), which took them in ``work_order``; the data equal a 1-worker run's."""
     import pyarrow.parquet as pq
 
     from erra_hub.datasets import generate
 
-    submitted = []
+    submitted, pools = [], []
 
     class Recording(generate.ProcessPoolExecutor):
+        def __init__(self, *a, **kw):
+            pools.append(self)
+            super().__init__(*a, **kw)
+
         def submit(self, fn, *a, **kw):
-            submitted.append(fn.__name__)
+            submitted.append((fn.__name__, a[2].start if fn.__name__ == "_worker_part" else a[2]))
             return super().submit(fn, *a, **kw)
 
     monkeypatch.setattr(generate, "ProcessPoolExecutor", Recording)
+    monkeypatch.setattr(generate, "work_order", lambda parts: parts[::-1])  # the order the run must follow
     roots = {w: tmp_path / f"w{w}" for w in (1, 2)}
     for w, root in roots.items():
-        common = ["--dataset", "both", "--tasks", "open_drawer", "--episodes-per-task", "1", "--root", str(root)]  # fmt: skip
+        common = ["--dataset", "both", "--tasks", "open_drawer", "--episodes-per-task", "2", "--episodes-per-part", "1", "--root", str(root)]  # fmt: skip
         assert run_cli(*common, "--workers", str(w)) == 0
-    assert submitted.count("merge_kind") == 2  # the 2-worker run's two kinds, one process each
+    assert len(pools) == 1  # the 2-worker run's: the merge reuses the part writers
+    assert submitted == [("_worker_part", 1), ("_worker_part", 0), ("merge_kind", "coarse"), ("merge_kind", "rollouts")]  # fmt: skip
     for kind in ("coarse", "rollouts"):
         files = {w: sorted((r / DIRS[kind]).glob("data/*/*.parquet")) for w, r in roots.items()}
         assert len(files[1]) == len(files[2]) > 0
