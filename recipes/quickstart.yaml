@@ -20,8 +20,8 @@ train_coarse:
     policy.tiny_dropout: 0.1
     policy.device: cpu
     batch_size: 32
-    steps: 1600  # 2,400 before: benchmarks/quickstart_steps.py (docs/results/bench/quickstart_steps.md)
-    save_freq: 1600
+    steps: 2400  # 1,600 missed the plan gate on a fresh machine (docs/results/bench/quickstart_1600_8e82c4b.md)
+    save_freq: 2400
     log_freq: 100
     num_workers: 1  # a loader process: the planner trains alone on 2 cores once the motor policy is done
 train_fine:

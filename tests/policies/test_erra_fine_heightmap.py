@@ -185,3 +185,37 @@ def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
     assert policy.act(depth[:, 0].numpy(), ["Grasp an object"] * 2, np.zeros(2)).shape == (2, 5)
     with pytest.raises(ValueError, match="cells_per_bin must be >= 1"):
         HeightmapProjector(0)
+
+
+def test_late_film_lets_the_instruction_choose_among_the_context_features(tmp_path):
+    """With the early FiLM switched off, only heightmap_late_film makes the x/y map depend on the words;
+    zero-initialised, it starts as the one-FiLM network; it is saved and validated."""
+    import pytest
+
+    depth = torch.rand(1, 1, 240, 320) * 0.05 + 0.88
+    texts = ["Grasp a round object", "Grasp an object"]
+
+    def xy_maps(policy):
+        with torch.no_grad():
+            ids = policy.tokenizer(texts)
+            return policy.model(depth.expand(2, -1, -1, -1), ids, torch.zeros(2, 1)).xy_logits
+
+    torch.manual_seed(0)
+    one = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap"))
+    late = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_late_film=True))
+    missing = late.model.load_state_dict(one.model.state_dict(), strict=False).missing_keys
+    assert sorted(missing) == ["late_film.bias", "late_film.weight"]
+    assert torch.equal(xy_maps(one), xy_maps(late))  # zero-initialised: the same network at the start
+    for policy in (one, late):
+        torch.nn.init.zeros_(policy.model.film.weight)
+        torch.nn.init.zeros_(policy.model.film.bias)
+    torch.nn.init.normal_(late.model.late_film.weight, std=0.5)
+    a, b = xy_maps(one)
+    assert torch.allclose(a, b)  # no late FiLM: the words no longer reach the map
+    a, b = xy_maps(late)
+    assert not torch.allclose(a, b, atol=1e-3)
+    late.save_pretrained(tmp_path / "late")
+    loaded = ErraFinePolicy.from_pretrained(tmp_path / "late")
+    assert loaded.config.heightmap_late_film and torch.equal(xy_maps(loaded), xy_maps(late))
+    with pytest.raises(ValueError, match="heightmap_late_film needs encoder='heightmap'"):
+        ErraFineConfig(encoder="image", heightmap_late_film=True)

@@ -91,6 +91,11 @@ class ErraFineConfig(PreTrainedConfig):
     # heightmap encoder only: heightmap cells per 2 cm action bin along x and y (2: 1 cm cells; 4: 0.5 cm cells,
     # every depth pixel projected, about 4x the cost of the first convolutions)
     heightmap_cells_per_bin: int = 2
+    # heightmap encoder only: a second language/touch FiLM on the features after the context convolutions,
+    # just before the 1x1 x/y map, so the instruction also chooses among features that already see a
+    # whole object (about +-17 cm), not only among the first 3x3 features (+-2 cm). False: the one early
+    # FiLM of earlier checkpoints.
+    heightmap_late_film: bool = False
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -139,6 +144,8 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(f"augment_shift_bins must be >= 0, got {self.augment_shift_bins}")
         if self.augment_shift_bins and self.encoder != "heightmap":
             raise ValueError("augment_shift_bins needs encoder='heightmap' (it shifts the heightmap)")
+        if self.heightmap_late_film and self.encoder != "heightmap":
+            raise ValueError("heightmap_late_film needs encoder='heightmap' (it modulates the heightmap features)")
         if self.depth_unit not in DEPTH_UNITS:
             raise ValueError(f"depth_unit must be one of {DEPTH_UNITS}, got {self.depth_unit!r}")
         if self.encoder not in ("image", "heightmap"):

@@ -112,6 +112,12 @@ class ErraFineHeightmapNetwork(nn.Module):
             nn.Sequential(nn.Conv2d(ch, ch, 3, padding=d, dilation=d), nn.ReLU())
             for d in config.heightmap_context_dilations
         )
+        # the instruction's choice among whole-object features (config.heightmap_late_film)
+        self.late_film = None
+        if config.heightmap_late_film:  # zero-initialised: training starts from the one-FiLM network
+            self.late_film = nn.Linear(config.g_hidden_dim, 2 * ch)
+            nn.init.zeros_(self.late_film.weight)
+            nn.init.zeros_(self.late_film.bias)
         self.xy_logits = nn.Conv2d(ch, 1, 1)
         n_map = X_BINS * Y_BINS
         self.trunk = nn.Sequential(nn.Linear(ch + config.g_hidden_dim, config.hidden_dim), nn.ReLU())
@@ -144,6 +150,9 @@ class ErraFineHeightmapNetwork(nn.Module):
         f = self.conv2(f * (1 + gamma[..., None, None]) + beta[..., None, None])  # (B, ch, X_BINS, Y_BINS)
         for block in self.context:
             f = f + block(f)
+        if self.late_film is not None:
+            gamma, beta = self.late_film(g).chunk(2, dim=1)
+            f = f * (1 + gamma[..., None, None]) + beta[..., None, None]
         xy = self.xy_logits(f)[:, 0]  # (B, X_BINS, Y_BINS)
         attn = torch.softmax(xy.flatten(1), dim=1).view_as(xy)
         pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
