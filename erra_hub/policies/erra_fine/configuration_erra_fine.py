@@ -145,7 +145,9 @@ class ErraFineConfig(PreTrainedConfig):
         if self.augment_shift_bins and self.encoder != "heightmap":
             raise ValueError("augment_shift_bins needs encoder='heightmap' (it shifts the heightmap)")
         if self.heightmap_late_film and self.encoder != "heightmap":
-            raise ValueError("heightmap_late_film needs encoder='heightmap' (it modulates the heightmap features)")
+            raise ValueError(
+                "heightmap_late_film needs encoder='heightmap' (it modulates the heightmap features)"
+            )
         if self.depth_unit not in DEPTH_UNITS:
             raise ValueError(f"depth_unit must be one of {DEPTH_UNITS}, got {self.depth_unit!r}")
         if self.encoder not in ("image", "heightmap"):
