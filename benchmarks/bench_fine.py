@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -367,6 +368,13 @@ def markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _script(argv: list[str] | None) -> str:
+    """The script the command line ran (``bench_fine_ensemble.py`` runs this main too)."""
+    if argv is None and sys.argv[0].endswith(".py"):
+        return str(Path(sys.argv[0]).resolve().relative_to(Path(__file__).resolve().parents[1]))
+    return "benchmarks/bench_fine.py"
+
+
 def _named_policy(text: str) -> tuple[str, str]:
     name, sep, path = text.partition("=")
     if not sep or not name or not path:
@@ -376,7 +384,6 @@ def _named_policy(text: str) -> tuple[str, str]:
 
 def main(argv: list[str] | None = None) -> int:
     import shlex
-    import sys
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
@@ -398,9 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     policies = {name: load_policy(path) for name, path in args.policy}
     first = next(iter(policies.values()), None) or load_policy(None)
     report: dict = {
-        "command": shlex.join(
-            ["python", "benchmarks/bench_fine.py", *(sys.argv[1:] if argv is None else argv)]
-        ),
+        "command": shlex.join(["python", _script(argv), *(sys.argv[1:] if argv is None else argv)]),
         "policies": dict(args.policy),
     }
     report["latency"] = act_latency(first)
