@@ -370,8 +370,9 @@ def markdown(report: dict) -> str:
 
 def _script(argv: list[str] | None) -> str:
     """The script the command line ran (``bench_fine_ensemble.py`` runs this main too)."""
-    if argv is None and sys.argv[0].endswith(".py"):
-        return str(Path(sys.argv[0]).resolve().relative_to(Path(__file__).resolve().parents[1]))
+    script = Path(sys.argv[0]).resolve()
+    if argv is None and script.suffix == ".py" and script.is_relative_to(Path(__file__).resolve().parents[1]):
+        return str(script.relative_to(Path(__file__).resolve().parents[1]))
     return "benchmarks/bench_fine.py"
 
 
