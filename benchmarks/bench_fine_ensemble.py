@@ -31,7 +31,7 @@ def load_policy(path: str | None):
         raise ValueError(f"ensemble members must share action_nvec and vocab: {path}")
     forwards = [m.model.forward for m in members]  # bound before the first member's is replaced
 
-    def forward(depth, ids, tactile, *args, **kwargs):
+    def forward(depth, ids, tactile):  # the inference call; no BC augmentation here
         outs = [f(depth, ids, tactile) for f in forwards]
         heads = [
             torch.cat([torch.log_softmax(s, 1) for s in torch.split(o.logits, nvec, 1)], 1) for o in outs

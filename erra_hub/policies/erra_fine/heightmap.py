@@ -46,6 +46,12 @@ def shift_heightmap(hm: Tensor, shift_cells: Tensor) -> Tensor:
     )
 
 
+def _film(f: Tensor, gamma_beta: Tensor) -> Tensor:
+    """FiLM: (B, C, H, W) features scaled by 1 + gamma and shifted by beta, (B, 2C) = [gamma, beta]."""
+    gamma, beta = gamma_beta.chunk(2, dim=1)
+    return f * (1 + gamma[..., None, None]) + beta[..., None, None]
+
+
 class _SpatialActionHead(nn.Module):
     """latent -> logits (x, y, z, yaw, close), with x/y the marginals of the spatial map."""
 
@@ -146,13 +152,11 @@ class ErraFineHeightmapNetwork(nn.Module):
             tactile = torch.zeros_like(tactile)
         g = self.g_mlp(torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1))
         f = self.conv1(torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1))
-        gamma, beta = self.film(g).chunk(2, dim=1)
-        f = self.conv2(f * (1 + gamma[..., None, None]) + beta[..., None, None])  # (B, ch, X_BINS, Y_BINS)
+        f = self.conv2(_film(f, self.film(g)))  # (B, ch, X_BINS, Y_BINS)
         for block in self.context:
             f = f + block(f)
         if self.late_film is not None:
-            gamma, beta = self.late_film(g).chunk(2, dim=1)
-            f = f * (1 + gamma[..., None, None]) + beta[..., None, None]
+            f = _film(f, self.late_film(g))
         xy = self.xy_logits(f)[:, 0]  # (B, X_BINS, Y_BINS)
         attn = torch.softmax(xy.flatten(1), dim=1).view_as(xy)
         pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
