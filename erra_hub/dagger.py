@@ -306,7 +306,7 @@ class DaggerRun:
             if step >= cfg.train_steps:
                 return last
             cmd = [
-                console_script("lerobot-train"),
+                console_script("erra-lerobot-train"),
                 PLUGIN_FLAG,
                 f"--config_path={last / 'train_config.json'}",
                 "--resume=true",
@@ -329,7 +329,7 @@ class DaggerRun:
                 "seed": cfg.seed + r,
                 **cfg.train_args,
             }
-            cmd = [console_script("lerobot-train"), PLUGIN_FLAG, *cli_flags(flags)]
+            cmd = [console_script("erra-lerobot-train"), PLUGIN_FLAG, *cli_flags(flags)]
         run_logged(cmd, self.out / "logs" / f"round_{r:02d}_train.log")
         if not last.is_dir():
             raise RuntimeError(f"lerobot-train wrote no checkpoint at {last}")

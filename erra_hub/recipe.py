@@ -474,7 +474,7 @@ class RecipeRunner:
         bc_key = _key({"bc_args": t.bc_args, "rollouts": self._ledger_sha256(self.rollouts_data())})
         if t.bc_args and _read(out / "bc.done") != bc_key:
             cmd = [
-                console_script("lerobot-train"),
+                console_script("erra-lerobot-train"),
                 "--policy.discover_packages_path=erra_hub.policies",
                 "--policy.type=erra_fine",
                 f"--dataset.repo_id={self.r.generate.rollouts_repo_id}",

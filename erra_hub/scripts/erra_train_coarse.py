@@ -1,9 +1,9 @@
 """``erra-train-coarse``: ``lerobot-train`` for the ``erra_coarse`` planner, with ERRA's defaults.
 
-Takes exactly ``lerobot-train``'s flags and runs LeRobot's own ``train()``; it only
+Takes exactly ``lerobot-train``'s flags and runs LeRobot's own ``train()`` as ``erra-lerobot-train`` does (the
+plugin imported, the decoded training frames kept in memory); it only
 
-* imports the plugin (no ``--policy.discover_packages_path`` needed) and defaults ``--policy.type`` to
-  ``erra_coarse``;
+* defaults ``--policy.type`` to ``erra_coarse``;
 * trains on the ``train`` split (train seeds) when the dataset has a ``split`` feature and no
   ``--dataset.episodes`` is given;
 * derives ``--steps`` from ``--policy.num_epochs`` (paper: 10) when ``--steps`` is not given;
@@ -87,8 +87,7 @@ def apply_erra_defaults(cfg, argv: list[str]) -> None:
 
 
 def main() -> None:
-    import erra_hub.policies  # noqa: F401  (registers erra_coarse)
-    import erra_hub.policies.processing  # noqa: F401  (its steps: a resumed run's saved pre-processor names them)
+    from erra_hub.scripts.erra_lerobot_train import run_train
 
     argv = sys.argv[1:]
     if (
@@ -97,17 +96,7 @@ def main() -> None:
         and not _given("--config_path", argv)
     ):
         sys.argv.append("--policy.type=erra_coarse")
-
-    from lerobot.configs import parser
-    from lerobot.configs.train import TrainPipelineConfig
-    from lerobot.scripts.lerobot_train import train
-
-    @parser.wrap()  # reads the annotation at call time: no `from __future__ import annotations` here
-    def _train(cfg: TrainPipelineConfig):
-        apply_erra_defaults(cfg, argv)
-        return train(cfg)
-
-    _train()
+    run_train(lambda cfg: apply_erra_defaults(cfg, argv))
 
 
 if __name__ == "__main__":

@@ -88,11 +88,39 @@ def test_defaults():
         {"vocab": ["a", "b", "c"]},
         {"depth_scale_m": 0.0},
         {"num_fc_layers": 0},
+        {"scheduler": "linear"},
+        {"scheduler_warmup_steps": -1},
     ],
 )
 def test_config_rejects_bad_values(kwargs):
     with pytest.raises(ValueError):
         ErraFineConfig(device="cpu", **kwargs)
+
+
+def test_the_cosine_scheduler_anneals_the_learning_rate_to_zero_over_the_run():
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+    from lerobot.optim.factory import make_optimizer_and_scheduler
+
+    assert ErraFineConfig(device="cpu").get_scheduler_preset() is None  # default: constant, as before
+    for warmup in (0, 2):
+        cfg = ErraFineConfig(
+            device="cpu", optimizer_lr=1e-3, scheduler="cosine", scheduler_warmup_steps=warmup
+        )
+        train = TrainPipelineConfig(dataset=DatasetConfig(repo_id="lab/erra-rollouts"), policy=cfg, steps=10)
+        train.optimizer, train.scheduler = cfg.get_optimizer_preset(), cfg.get_scheduler_preset()
+        policy = ErraFinePolicy(cfg)
+        optimizer, scheduler = make_optimizer_and_scheduler(train, policy)
+        lrs = []
+        for _ in range(11):
+            lrs.append(optimizer.param_groups[0]["lr"])
+            optimizer.step()
+            scheduler.step()
+        assert lrs[warmup] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(0.0, abs=1e-12)
+        assert all(a >= b for a, b in zip(lrs[warmup:], lrs[warmup + 1 :], strict=False))
+        assert lrs[warmup + (10 - warmup) // 2] == pytest.approx(5e-4, rel=0.2)
+        if warmup:
+            assert lrs[0] == 0.0 and lrs[1] == pytest.approx(5e-4)
 
 
 def test_tokenizer_covers_the_grammar():

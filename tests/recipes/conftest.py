@@ -78,7 +78,7 @@ class FakeCommands:
                 (root / LEDGER_FILE).write_text(json.dumps({"spec": self.spec(f)}))
         elif name == "erra-train-coarse":
             self._model(f["output_dir"], cmd, f["dataset.root"], "erra_coarse")
-        elif name == "lerobot-train":
+        elif name == "erra-lerobot-train":
             self._model(f["output_dir"], cmd, f["dataset.root"])
         elif name == "erra-dagger":
             self.dagger_flags = f

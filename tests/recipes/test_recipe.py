@@ -197,7 +197,7 @@ def test_nothing_changed_every_stage_is_skipped(fake_recipe):
     # push: 2 models + 2 datasets; evaluate: erra-eval (the main run and MICRO's extra "unseen" run), then the
     # 2 model cards again with the report.
     assert Counter(fake.calls) == Counter(
-        {"erra-generate": 1, "erra-train-coarse": 1, "lerobot-train": 1, "erra-push": 6, "erra-eval": 2}
+        {"erra-generate": 1, "erra-train-coarse": 1, "erra-lerobot-train": 1, "erra-push": 6, "erra-eval": 2}
     )
     fake.calls.clear()
     make(MICRO).run()
@@ -216,7 +216,7 @@ def test_changed_training_setting_reruns_push_evaluate_and_cards(fake_recipe, tm
     runner = make(changed)
     runner.run()
     # BC is retrained (not skipped by a stale bc.done), the coarse side and the data are not touched.
-    assert "lerobot-train" in fake.calls and "erra-train-coarse" not in fake.calls
+    assert "erra-lerobot-train" in fake.calls and "erra-train-coarse" not in fake.calls
     assert "erra-generate" not in fake.calls and "erra-eval" in fake.calls
     new_fine = _fine_sha(runner)
     assert new_fine != old_fine
@@ -239,14 +239,16 @@ def test_changed_upstream_artefact_reruns_what_consumes_it(fake_recipe, tmp_path
     (runner.coarse_model() / "model.safetensors").write_text("other weights")
     make(MICRO).run()
     assert "erra-eval" in fake.calls and "erra-push" in fake.calls
-    assert not {"erra-generate", "erra-train-coarse", "lerobot-train"} & set(fake.calls)
+    assert not {"erra-generate", "erra-train-coarse", "erra-lerobot-train"} & set(fake.calls)
     fake.calls.clear()
     # The data changes: both trainings and everything after them run again.
     ledger = runner.rollouts_data() / "meta" / "erra_generation.json"
     ledger.write_text(ledger.read_text() + " ")
     make(MICRO).run()
     assert (
-        "lerobot-train" in fake.calls and "erra-eval" in fake.calls and "erra-train-coarse" not in fake.calls
+        "erra-lerobot-train" in fake.calls
+        and "erra-eval" in fake.calls
+        and "erra-train-coarse" not in fake.calls
     )
 
 
@@ -295,7 +297,7 @@ def test_dagger_rounds_start_from_the_bc_policy_and_ship_their_last_policy(fake_
     runner = make(recipe)
     runner.run()
     bc = tmp_path / "out" / "train_fine" / "bc" / "checkpoints" / "last" / "pretrained_model"
-    assert fake.calls.index("lerobot-train") < fake.calls.index("erra-dagger")
+    assert fake.calls.index("erra-lerobot-train") < fake.calls.index("erra-dagger")
     assert fake.dagger_flags["init"] == str(bc) and fake.dagger_flags["rounds"] == "2"
     assert fake.dagger_flags["dataset_root"] == str(runner.rollouts_data())
     assert (
@@ -309,7 +311,7 @@ def test_dagger_rounds_start_from_the_bc_policy_and_ship_their_last_policy(fake_
     assert fake.calls == []  # nothing changed: DAgger is not rerun
 
 
-@pytest.mark.parametrize("script", ["erra-train-coarse", "lerobot-train"])
+@pytest.mark.parametrize("script", ["erra-train-coarse", "erra-lerobot-train"])
 def test_an_interrupted_training_resumes_from_its_last_checkpoint(fake_recipe, tmp_path, script):
     fake, make = fake_recipe
     recipe = {**MICRO, "parallel_training": False}
@@ -335,7 +337,7 @@ def test_an_interrupted_training_resumes_from_its_last_checkpoint(fake_recipe, t
     assert not attempt.exists()
     trainings = [c for c in fake.commands if c[0].endswith(script)]
     assert len(trainings) == 1 and trainings[0][1:] == [
-        *(["--policy.discover_packages_path=erra_hub.policies"] if script == "lerobot-train" else []),
+        *(["--policy.discover_packages_path=erra_hub.policies"] if script == "erra-lerobot-train" else []),
         f"--config_path={last}",
         "--resume=true",
     ]
@@ -385,4 +387,4 @@ def test_a_new_world_version_generates_the_data_again_and_retrains(fake_recipe, 
     (generate,) = [c for c in fake.commands if c[0].endswith("erra-generate")]
     assert "--overwrite=true" in generate and "--resume=true" not in generate
     ran = {c[0].rsplit("/", 1)[-1] for c in fake.commands}
-    assert {"erra-train-coarse", "lerobot-train", "erra-eval"} <= ran
+    assert {"erra-train-coarse", "erra-lerobot-train", "erra-eval"} <= ran

@@ -108,7 +108,7 @@ def test_members_share_one_generation_and_infer_all_runs_erra_s_motor_policy(fak
     report = runner.run()
     calls = Counter(fake.calls)
     assert calls["erra-generate"] == 1 and calls["erra-train-coarse"] == 3
-    assert calls["lerobot-train"] == 2  # erra and no_touch; infer_all reuses erra's motor policy
+    assert calls["erra-lerobot-train"] == 2  # erra and no_touch; infer_all reuses erra's motor policy
     assert calls["erra-eval"] == 3 + 1 + 2  # every member's main run and its extra runs
     data = tmp_path / "out" / "data"
     for member in ("erra", "no_touch", "infer_all"):
@@ -157,7 +157,7 @@ def test_a_changed_member_reruns_only_that_member(fake_suite):
     retrained["members"]["erra"]["train_fine"]["bc_args"]["steps"] = 4
     make(retrained).run()
     # erra's motor policy is also infer_all's: both members push and evaluate again.
-    assert Counter(fake.calls)["lerobot-train"] == 1 and Counter(fake.calls)["erra-eval"] == 3 + 2
+    assert Counter(fake.calls)["erra-lerobot-train"] == 1 and Counter(fake.calls)["erra-eval"] == 3 + 2
 
 
 def test_one_member_runs_alone_and_the_full_run_then_skips_it(fake_suite, tmp_path):
@@ -165,13 +165,15 @@ def test_one_member_runs_alone_and_the_full_run_then_skips_it(fake_suite, tmp_pa
     runner = SuiteRunner(make(SUITE).s, tmp_path / "out", members=["erra"])
     assert runner.run() is None  # no report without every member
     assert Counter(fake.calls) == Counter(
-        {"erra-generate": 1, "erra-train-coarse": 1, "lerobot-train": 1, "erra-push": 6, "erra-eval": 3}
+        {"erra-generate": 1, "erra-train-coarse": 1, "erra-lerobot-train": 1, "erra-push": 6, "erra-eval": 3}
     )
     assert not (tmp_path / "out" / "report").exists()
     fake.calls.clear()
     report = make(SUITE).run()  # the other members only; erra's stages are done
     calls = Counter(fake.calls)
-    assert calls["erra-generate"] == 0 and calls["erra-train-coarse"] == 2 and calls["lerobot-train"] == 1
+    assert (
+        calls["erra-generate"] == 0 and calls["erra-train-coarse"] == 2 and calls["erra-lerobot-train"] == 1
+    )
     assert calls["erra-eval"] == 1 + 2 and set(report["tab2"]) == {"erra", "erra_no_touch", "infer_all"}
     with pytest.raises(
         ValueError, match="--member nobody: the suite's members are erra, no_touch, infer_all"

@@ -7,11 +7,14 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.optim import AdamConfig
+from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from erra_hub.core.actions import ACTION_NVEC
 from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_HEIGHT, DEPTH_KEY, DEPTH_WIDTH
 from erra_hub.policies.checks import DEPTH_UNITS
+
+SCHEDULERS = ("none", "cosine")
 
 PAD_TOKEN = "<pad>"
 UNK_TOKEN = "<unk>"
@@ -116,6 +119,11 @@ class ErraFineConfig(PreTrainedConfig):
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
+    # The learning rate over a lerobot-train run: "none" keeps optimizer_lr constant (every checkpoint before
+    # this option); "cosine" anneals it from optimizer_lr to 0 over the run's --steps, after
+    # scheduler_warmup_steps of linear warm-up (LeRobot's cosine_annealing_with_warmup).
+    scheduler: str = "none"
+    scheduler_warmup_steps: int = 0
 
     push_to_hub: bool = False
 
@@ -184,6 +192,10 @@ class ErraFineConfig(PreTrainedConfig):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_fc_layers < 1:
             raise ValueError(f"num_fc_layers must be >= 1, got {self.num_fc_layers}")
+        if self.scheduler not in SCHEDULERS:
+            raise ValueError(f"scheduler must be one of {SCHEDULERS}, got {self.scheduler!r}")
+        if self.scheduler_warmup_steps < 0:
+            raise ValueError(f"scheduler_warmup_steps must be >= 0, got {self.scheduler_warmup_steps}")
 
     # LeRobot hooks
     def validate_features(self) -> None:
@@ -238,5 +250,7 @@ class ErraFineConfig(PreTrainedConfig):
             grad_clip_norm=self.optimizer_grad_clip_norm,
         )
 
-    def get_scheduler_preset(self) -> None:
+    def get_scheduler_preset(self) -> CosineAnnealingWithWarmupSchedulerConfig | None:
+        if self.scheduler == "cosine":
+            return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
         return None
