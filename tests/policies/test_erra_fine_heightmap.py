@@ -219,3 +219,85 @@ def test_late_film_lets_the_instruction_choose_among_the_context_features(tmp_pa
     assert loaded.config.heightmap_late_film and torch.equal(xy_maps(loaded), xy_maps(late))
     with pytest.raises(ValueError, match="heightmap_late_film needs encoder='heightmap'"):
         ErraFineConfig(encoder="image", heightmap_late_film=True)
+
+
+def test_random_mirror_flips_the_heightmap_with_its_y_and_yaw_targets():
+    from erra_hub.core.actions import YAW_BINS, action_to_pose
+    from erra_hub.policies.erra_fine.heightmap import mirror_heightmap
+    from erra_hub.policies.heightmap import CELLS_PER_BIN
+
+    torch.manual_seed(0)
+    nx, ny = ACTION_NVEC[:2]
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", augment_mirror=True))
+    target = torch.tensor([[0, 0, 1, 0, 1], [nx - 1, ny - 1, 0, 1, 0], [10, 16, 2, 4, 1], [3, 20, 5, 7, 0]])
+    target = target.repeat(50, 1)
+    mirror, moved = policy._random_mirror(target)
+    assert 0 < int(mirror.sum()) < len(target)  # about half of them
+    assert torch.equal(moved[~mirror], target[~mirror])
+    for a, b in zip(target[mirror], moved[mirror], strict=True):  # the same pose with y and yaw negated
+        pa, pb = action_to_pose(a.numpy()), action_to_pose(b.numpy())
+        assert (pa.x_m, pa.z_m, pa.close) == (pb.x_m, pb.z_m, pb.close)
+        assert abs(pa.y_m + pb.y_m) < 1e-9
+        assert abs(np.sin(pa.yaw_rad + pb.yaw_rad)) < 1e-9  # yaw -> -yaw, modulo 180 degrees
+    assert (moved[:, 3] < YAW_BINS).all()
+    # the heightmap's blob at the target bin ends up at the moved target's bin
+    hm = torch.zeros(len(target), 1, nx * CELLS_PER_BIN, ny * CELLS_PER_BIN)
+    hm[torch.arange(len(target)), 0, target[:, 0] * CELLS_PER_BIN, target[:, 1] * CELLS_PER_BIN] = 1.0
+    flat = mirror_heightmap(hm, mirror).flatten(1).argmax(1)
+    cells = torch.stack([flat // (ny * CELLS_PER_BIN), flat % (ny * CELLS_PER_BIN)], 1) // CELLS_PER_BIN
+    assert torch.equal(cells, moved[:, :2])
+
+
+def test_the_mirrored_scene_gives_the_mirrored_heightmap(world):
+    """The augmentation's premise: the scene mirrored across the x axis looks like its heightmap flipped.
+
+    Up to the edges of objects (a cell at an edge takes the highest of the few pixels that fall in it, and the
+    sampled pixels are not placed symmetrically) and the robot's hand (its home pose is not symmetric).
+    """
+    from erra_hub.core.camera import CameraParams
+    from erra_hub.policies.heightmap import HEIGHTMAP_UNIT_M, HeightmapProjector
+
+    project = HeightmapProjector()
+
+    def heightmap(objects) -> torch.Tensor:
+        world.reset_world(CameraParams.nominal())
+        for name, x, y, yaw in objects:
+            world.add_object(name, "target", (x, y), yaw, 1.0)
+        world.settle()
+        return project(torch.from_numpy(world.depth_m())[None, None].float())[0, 0]
+
+    cm = 0.01 / HEIGHTMAP_UNIT_M
+    scene = [("cube", 0.62, -0.06, 0.3), ("apple", 0.45, 0.14, 0.0)]
+    a = heightmap(scene)
+    b = heightmap([(name, x, -y, -yaw) for name, x, y, yaw in scene])
+    empty = heightmap([])
+    keep = ((empty - empty.flip(-1)).abs() <= cm).float()  # not where the robot's hand makes it asymmetric
+
+    def objects(m, background):
+        return (m - background).clamp(min=0) * keep
+
+    mine = objects(a, empty)
+    assert mine.sum() > 10 * cm * 10  # the two objects are on the map
+    mirrored = (mine - objects(b.flip(-1), empty.flip(-1))).abs().sum()
+    unmirrored = (mine - objects(b, empty)).abs().sum()
+    assert mirrored < 0.5 * unmirrored
+
+
+def test_mirror_augmentation_is_training_only_and_validated():
+    import pytest
+
+    torch.manual_seed(0)
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", augment_mirror=True))
+    depth = torch.from_numpy(np.random.default_rng(0).uniform(0.8, 0.95, (4, 1, 240, 320)).astype(np.float32))
+    batch = {
+        "observation.images.depth": depth,
+        "observation.state": torch.zeros(4, 1),
+        "observation.action_language": ["Grasp an object"] * 4,
+        "action": torch.tensor([[7.0, 9.0, 1.0, 2.0, 1.0]] * 4),
+    }
+    policy.train()
+    assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(6)}) > 1  # a new draw per call
+    policy.eval()
+    assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(3)}) == 1
+    with pytest.raises(ValueError, match="augment_mirror needs encoder='heightmap'"):
+        ErraFineConfig(encoder="image", augment_mirror=True)

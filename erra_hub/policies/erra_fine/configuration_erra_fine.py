@@ -90,6 +90,10 @@ class ErraFineConfig(PreTrainedConfig):
     # number of x/y bins (up to this many each way, zero-filled, never moving the target off the grid) and
     # its x/y target with it, as Transporter's augmentation; 0 = off. Inference never shifts.
     augment_shift_bins: int = 0
+    # heightmap encoder only, BC only: each training sample is mirrored across the robot's x axis (y -> -y:
+    # the heightmap flipped along y, the y bin j -> Y_BINS - 1 - j, the yaw bin k -> (YAW_BINS - k) mod YAW_BINS)
+    # with probability 1/2. The workspace, the robot and the table are symmetric under it. Inference never mirrors.
+    augment_mirror: bool = False
     heightmap_channels: int = 16  # heightmap encoder only: feature channels of its convolutions
     # heightmap encoder only: heightmap cells per 2 cm action bin along x and y (2: 1 cm cells; 4: 0.5 cm cells,
     # every depth pixel projected, about 4x the cost of the first convolutions)
@@ -152,6 +156,8 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(f"augment_shift_bins must be >= 0, got {self.augment_shift_bins}")
         if self.augment_shift_bins and self.encoder != "heightmap":
             raise ValueError("augment_shift_bins needs encoder='heightmap' (it shifts the heightmap)")
+        if self.augment_mirror and self.encoder != "heightmap":
+            raise ValueError("augment_mirror needs encoder='heightmap' (it mirrors the heightmap)")
         if self.heightmap_late_film and self.encoder != "heightmap":
             raise ValueError(
                 "heightmap_late_film needs encoder='heightmap' (it modulates the heightmap features)"

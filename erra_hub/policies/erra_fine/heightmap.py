@@ -46,6 +46,13 @@ def shift_heightmap(hm: Tensor, shift_cells: Tensor) -> Tensor:
     )
 
 
+def mirror_heightmap(hm: Tensor, mirror: Tensor) -> Tensor:
+    """(B, C, H, W) maps, those with ``mirror`` (B,) true flipped along y (W): the grid spans
+    [-0.33, 0.33] m in y, so cell j holds what cell W - 1 - j held, the scene mirrored across the x axis
+    (the camera looks down that axis: ``erra_hub.core.camera``)."""
+    return torch.where(mirror.view(-1, 1, 1, 1), hm.flip(-1), hm)
+
+
 def _film(f: Tensor, gamma_beta: Tensor) -> Tensor:
     """FiLM: (B, C, H, W) features scaled by 1 + gamma and shifted by beta, (B, 2C) = [gamma, beta]."""
     gamma, beta = gamma_beta.chunk(2, dim=1)
@@ -139,15 +146,23 @@ class ErraFineHeightmapNetwork(nn.Module):
         return self.project(depth_m)
 
     def encode(
-        self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor, shift_bins: Tensor | None = None
+        self,
+        depth_m: Tensor,
+        token_ids: Tensor,
+        tactile: Tensor,
+        shift_bins: Tensor | None = None,
+        mirror: Tensor | None = None,
     ) -> Tensor:
         """(B, X_BINS*Y_BINS + hidden): the spatial x/y logits, then the trunk features.
 
-        ``shift_bins`` (B, 2) ints: translate each heightmap by that many x/y bins first (BC augmentation).
+        BC augmentations: ``shift_bins`` (B, 2) ints translate each heightmap by that many x/y bins first;
+        then ``mirror`` (B,) bools flip the chosen heightmaps along y (the grid is symmetric about y = 0).
         """
         hm = self.project(depth_m)
         if shift_bins is not None:
             hm = shift_heightmap(hm, shift_bins * self.project.cells_per_bin)
+        if mirror is not None:
+            hm = mirror_heightmap(hm, mirror)
         if not self.config.use_tactile:
             tactile = torch.zeros_like(tactile)
         g = self.g_mlp(torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1))
@@ -162,10 +177,17 @@ class ErraFineHeightmapNetwork(nn.Module):
         pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
         return torch.cat([xy.flatten(1), self.trunk(torch.cat([pooled, g], dim=1))], dim=1)
 
-    def forward(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor, shift_bins: Tensor | None = None):
+    def forward(
+        self,
+        depth_m: Tensor,
+        token_ids: Tensor,
+        tactile: Tensor,
+        shift_bins: Tensor | None = None,
+        mirror: Tensor | None = None,
+    ):
         from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
 
-        latent = self.encode(depth_m, token_ids, tactile, shift_bins)
+        latent = self.encode(depth_m, token_ids, tactile, shift_bins, mirror)
         return ErraFineOutput(
             logits=self.action_head(latent),
             value=self.value_head(latent),

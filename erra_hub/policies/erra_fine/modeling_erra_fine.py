@@ -215,11 +215,12 @@ class ErraFinePolicy(PreTrainedPolicy):
         if target.ndim == 3:  # (B, 1, 5) when an action horizon of 1 is requested
             target = target[:, 0]
         target = self._check_action_bins(target)
+        augment = {}
         if self.training and self.config.augment_shift_bins > 0:
-            shift, target = self._random_shift(target)
-            out = self.model(depth, ids, tactile, shift_bins=shift)
-        else:
-            out = self.model(depth, ids, tactile)
+            augment["shift_bins"], target = self._random_shift(target)
+        if self.training and self.config.augment_mirror:
+            augment["mirror"], target = self._random_mirror(target)
+        out = self.model(depth, ids, tactile, **augment)
         logits = self.model.split_logits(out.logits)
         losses = [
             F.cross_entropy(lg, self._soft_target(i, target[:, i], lg.shape[1]))
@@ -251,6 +252,16 @@ class ErraFinePolicy(PreTrainedPolicy):
         target = target.clone()
         target[:, :2] += shift
         return shift, target
+
+    def _random_mirror(self, target: Tensor) -> tuple[Tensor, Tensor]:
+        """(B,) bools, each true with probability 1/2, and the targets of the chosen samples mirrored across
+        the x axis: y bin j -> Y_BINS - 1 - j, yaw bin k -> (YAW_BINS - k) mod YAW_BINS (yaw -> -yaw mod 180)."""
+        ny, nyaw = self.config.action_nvec[1], self.config.action_nvec[3]
+        mirror = torch.rand(target.shape[0], device=target.device) < 0.5
+        target = target.clone()
+        target[mirror, 1] = ny - 1 - target[mirror, 1]
+        target[mirror, 3] = (nyaw - target[mirror, 3]) % nyaw
+        return mirror, target
 
     def _joint_xy(self, out: ErraFineOutput) -> Tensor | None:
         """The joint x/y logits when the network has them and ``joint_xy`` is on, else None."""
