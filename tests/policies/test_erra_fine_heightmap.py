@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 
 from erra_hub.core.actions import ACTION_NVEC
@@ -118,11 +119,10 @@ def test_random_shift_moves_the_target_with_the_heightmap_and_keeps_it_on_the_gr
     assert torch.equal(cells, moved[:, :2])
 
 
-def test_shift_augmentation_is_training_only_and_validated():
-    import pytest
-
+@pytest.mark.parametrize("option", [{"augment_shift_bins": 2}, {"augment_mirror": True}])
+def test_augmentations_are_training_only(option):
     torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", augment_shift_bins=2))
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", **option))
     depth = torch.from_numpy(np.random.default_rng(0).uniform(0.8, 0.95, (4, 1, 240, 320)).astype(np.float32))
     batch = {
         "observation.images.depth": depth,
@@ -131,18 +131,21 @@ def test_shift_augmentation_is_training_only_and_validated():
         "action": torch.tensor([[7.0, 9.0, 1.0, 2.0, 1.0]] * 4),
     }
     policy.train()
-    train_losses = {round(policy.forward(batch)[0].item(), 6) for _ in range(5)}
-    assert len(train_losses) > 1  # a new shift per call
+    assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(6)}) > 1  # a new draw per call
     policy.eval()
     assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(3)}) == 1
+
+
+def test_augmentations_are_validated():
     with pytest.raises(ValueError, match="augment_shift_bins must be >= 0"):
         ErraFineConfig(encoder="heightmap", augment_shift_bins=-1)
     with pytest.raises(ValueError, match="needs encoder='heightmap'"):
         ErraFineConfig(encoder="image", augment_shift_bins=2)
+    with pytest.raises(ValueError, match="augment_mirror needs encoder='heightmap'"):
+        ErraFineConfig(encoder="image", augment_mirror=True)
 
 
 def test_heightmap_channels_sets_the_width_and_old_configs_keep_16(tmp_path):
-    import pytest
 
     wide = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_channels=24))
     assert wide.model.conv1[0].out_channels == 24 and wide.model.xy_logits.in_channels == 24
@@ -156,7 +159,6 @@ def test_heightmap_channels_sets_the_width_and_old_configs_keep_16(tmp_path):
 def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
     """heightmap_cells_per_bin=4 (0.5 cm cells) projects every pixel onto a grid twice as fine, pools to the
     same 2 cm action bins, and a BC step runs on it."""
-    import pytest
 
     from erra_hub.policies.heightmap import HeightmapProjector
 
@@ -190,7 +192,6 @@ def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
 def test_late_film_lets_the_instruction_choose_among_the_context_features(tmp_path):
     """With the early FiLM switched off, only heightmap_late_film makes the x/y map depend on the words;
     zero-initialised, it starts as the one-FiLM network; it is saved and validated."""
-    import pytest
 
     depth = torch.rand(1, 1, 240, 320) * 0.05 + 0.88
     texts = ["Grasp a round object", "Grasp an object"]
@@ -281,23 +282,3 @@ def test_the_mirrored_scene_gives_the_mirrored_heightmap(world):
     mirrored = (mine - objects(b.flip(-1), empty.flip(-1))).abs().sum()
     unmirrored = (mine - objects(b, empty)).abs().sum()
     assert mirrored < 0.5 * unmirrored
-
-
-def test_mirror_augmentation_is_training_only_and_validated():
-    import pytest
-
-    torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", augment_mirror=True))
-    depth = torch.from_numpy(np.random.default_rng(0).uniform(0.8, 0.95, (4, 1, 240, 320)).astype(np.float32))
-    batch = {
-        "observation.images.depth": depth,
-        "observation.state": torch.zeros(4, 1),
-        "observation.action_language": ["Grasp an object"] * 4,
-        "action": torch.tensor([[7.0, 9.0, 1.0, 2.0, 1.0]] * 4),
-    }
-    policy.train()
-    assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(6)}) > 1  # a new draw per call
-    policy.eval()
-    assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(3)}) == 1
-    with pytest.raises(ValueError, match="augment_mirror needs encoder='heightmap'"):
-        ErraFineConfig(encoder="image", augment_mirror=True)
