@@ -177,17 +177,11 @@ class ErraFineHeightmapNetwork(nn.Module):
         pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
         return torch.cat([xy.flatten(1), self.trunk(torch.cat([pooled, g], dim=1))], dim=1)
 
-    def forward(
-        self,
-        depth_m: Tensor,
-        token_ids: Tensor,
-        tactile: Tensor,
-        shift_bins: Tensor | None = None,
-        mirror: Tensor | None = None,
-    ):
+    def forward(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor, **augment: Tensor):
+        """``encode`` (``augment``: its BC augmentations) and the heads on its output."""
         from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
 
-        latent = self.encode(depth_m, token_ids, tactile, shift_bins, mirror)
+        latent = self.encode(depth_m, token_ids, tactile, **augment)
         return ErraFineOutput(
             logits=self.action_head(latent),
             value=self.value_head(latent),
