@@ -92,7 +92,8 @@ class ErraFineConfig(PreTrainedConfig):
     augment_shift_bins: int = 0
     # heightmap encoder only, BC only: each training sample is mirrored across the robot's x axis (y -> -y:
     # the heightmap flipped along y, the y bin j -> Y_BINS - 1 - j, the yaw bin k -> (YAW_BINS - k) mod YAW_BINS)
-    # with probability 1/2. The workspace, the robot and the table are symmetric under it. Inference never mirrors.
+    # with probability 1/2. The heightmap grid, the table and the camera are symmetric under it (the robot's home pose is
+    # not quite). Inference never mirrors.
     augment_mirror: bool = False
     heightmap_channels: int = 16  # heightmap encoder only: feature channels of its convolutions
     # heightmap encoder only: heightmap cells per 2 cm action bin along x and y (2: 1 cm cells; 4: 0.5 cm cells,
