@@ -1,13 +1,17 @@
-"""Seconds per planner training step, this tree against a baseline tree, side by side (not a test).
+"""Seconds per training step of the planner or the motor policy, this tree against a baseline tree, side by
+side (not a test).
 
-    python benchmarks/bench_train_step.py --baseline-tree /tmp/erra_before [--recipe recipes/quickstart.yaml]
-        [--steps 30] [--reps 3] [--threads 1] [--out outputs/bench_train_step]
+    python benchmarks/bench_train_step.py --baseline-tree /tmp/erra_before [--policy coarse|fine]
+        [--recipe recipes/quickstart.yaml] [--steps 30] [--reps 3] [--threads 1] [--out outputs/bench_train_step]
 
 One step is what ``lerobot-train`` does per batch minus the data loading (the profiles put the loader at a
 tenth of a step, in its own process): ``policy.forward`` on a batch of the recipe's size, ``backward``, the
-policy's optimizer preset's ``step``. The planner is built from the recipe's ``train_coarse.args``
-(``policy.*``), with instructions and steps of the tasks' kind (``PAIRS``) and random depth in the camera's range, in a
-fresh process per tree and repetition (the trees alternate, so a busy machine slows both alike). A worker
+policy's optimizer preset's ``step``. ``--policy coarse`` (default): the planner of the recipe's
+``train_coarse.args`` (``policy.*``), with instructions and steps of the tasks' kind (``PAIRS``) and random
+depth in the camera's range. ``--policy fine``: the motor policy of ``train_fine.bc_args``, with random
+action-language steps (every step but "Done"), a table-like depth with random boxes on it, random tactile bits and random
+action bins. Each in a fresh process per tree and repetition (the trees alternate, so a busy machine slows
+both alike). A worker
 also prints the loss and the gradient norm of its first step from a fixed seed: where both trees build the
 same network, equal numbers mean the change kept the computation.
 
@@ -30,14 +34,15 @@ HERE = Path(__file__).resolve()
 ROOT = HERE.parents[1]
 
 
-def policy_kwargs(recipe: Path) -> tuple[dict, int]:
-    """The recipe's ``policy.*`` training arguments as ``ErraCoarseConfig`` keyword arguments, and its batch size."""
+def policy_kwargs(recipe: Path, side: str = "coarse") -> tuple[dict, int]:
+    """The recipe's ``policy.*`` training arguments of one side as config keyword arguments, and its batch size."""
     import yaml
 
-    args = yaml.safe_load(recipe.read_text())["train_coarse"]["args"]
+    stage = yaml.safe_load(recipe.read_text())["train_coarse" if side == "coarse" else "train_fine"]
+    args = stage["args"] if side == "coarse" else (stage.get("bc_args") or {})
     kwargs = {}
     for key, value in args.items():
-        if not key.startswith("policy.") or key == "policy.device":
+        if not key.startswith("policy.") or key in ("policy.device", "policy.push_to_hub"):
             continue
         if isinstance(value, str) and value.startswith("["):
             value = json.loads(value)
@@ -57,7 +62,7 @@ PAIRS = [  # (instruction, next step) as in the coarse pairs; their lengths set 
 ]
 
 
-def worker(kwargs: dict, batch_size: int, steps: int, threads: int) -> dict:
+def coarse_policy_and_batch(kwargs: dict, batch_size: int):
     import random
 
     import torch
@@ -67,8 +72,6 @@ def worker(kwargs: dict, batch_size: int, steps: int, threads: int) -> dict:
     from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
     from erra_hub.policies.erra_coarse.modeling_erra_coarse import ErraCoarsePolicy
 
-    torch.set_num_threads(threads)
-    torch.manual_seed(0)
     inputs = {
         DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, 240, 320)),
         STATE_KEY: PolicyFeature(FeatureType.STATE, (1,)),
@@ -84,6 +87,46 @@ def worker(kwargs: dict, batch_size: int, steps: int, threads: int) -> dict:
         NEXT_STEP_KEY: [c[1] for c in chosen],
         PLAN_KEY: [c[1] for c in chosen],
     }
+    return policy, batch
+
+
+def fine_policy_and_batch(kwargs: dict, batch_size: int):
+    import random
+
+    import torch
+
+    from erra_hub.core.actions import ACTION_NVEC
+    from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, STATE_KEY
+    from erra_hub.core.language import DONE, all_steps
+    from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
+
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", **kwargs))
+    steps = [s for s in all_steps() if s != DONE]  # what the motor policy executes
+    rng = random.Random(0)
+    g = torch.Generator().manual_seed(0)
+    depth = torch.full((batch_size, 1, 240, 320), 1.0)  # the table, with a box per image where objects stand
+    for i in range(batch_size):
+        r, c = (int(v) for v in torch.randint(60, 180, (2,), generator=g))
+        depth[i, 0, r - 15 : r + 15, c - 15 : c + 15] -= 0.05
+    batch = {
+        DEPTH_KEY: depth,
+        STATE_KEY: torch.randint(0, 2, (batch_size, 1), generator=torch.Generator().manual_seed(1)).float(),
+        ACTION_LANGUAGE_KEY: [rng.choice(steps) for _ in range(batch_size)],
+        "action": torch.stack(
+            [torch.randint(0, n, (batch_size,), generator=g) for n in ACTION_NVEC], 1
+        ).float(),
+    }
+    return policy, batch
+
+
+def worker(side: str, kwargs: dict, batch_size: int, steps: int, threads: int) -> dict:
+    import torch
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    make = coarse_policy_and_batch if side == "coarse" else fine_policy_and_batch
+    policy, batch = make(kwargs, batch_size)
     cfg = policy.config
     optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
     policy.train()
@@ -106,13 +149,15 @@ def worker(kwargs: dict, batch_size: int, steps: int, threads: int) -> dict:
     return {"s_per_step": (time.perf_counter() - t0) / steps, **first}
 
 
-def run_tree(tree: Path, python: str, recipe: Path, steps: int, threads: int) -> dict:
+def run_tree(tree: Path, python: str, recipe: Path, steps: int, threads: int, side: str) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(threads), "HF_HUB_OFFLINE": "1"}
     cmd = [
         python,
         str(HERE),
         "--worker",
         str(recipe.resolve()),
+        "--policy",
+        side,
         "--steps",
         str(steps),
         "--threads",
@@ -128,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--baseline-tree", type=Path, help="a checkout of the code to compare against")
     ap.add_argument("--baseline-python", default=sys.executable)
+    ap.add_argument(
+        "--policy", choices=("coarse", "fine"), default="coarse", help="which side's training step"
+    )
     ap.add_argument("--recipe", type=Path, default=ROOT / "recipes" / "quickstart.yaml")
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--reps", type=int, default=3)
@@ -136,8 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker is not None:
-        kwargs, batch = policy_kwargs(a.worker)
-        print(json.dumps(worker(kwargs, batch, a.steps, a.threads)))
+        kwargs, batch = policy_kwargs(a.worker, a.policy)
+        print(json.dumps(worker(a.policy, kwargs, batch, a.steps, a.threads)))
         return 0
     if a.steps < 1 or a.reps < 1:
         ap.error("--steps and --reps must be >= 1")
@@ -152,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, list[dict]] = {name: [] for name in trees}
     for rep in range(a.reps):
         for name, (tree, python) in trees.items():
-            r = run_tree(tree, python, a.recipe, a.steps, a.threads)
+            r = run_tree(tree, python, a.recipe, a.steps, a.threads, a.policy)
             runs[name].append(r)
             print(f"[progress] rep {rep + 1}/{a.reps} {name}: {r['s_per_step']:.4f} s/step", flush=True)
     load.append(os.getloadavg()[0])
@@ -163,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs",
         "load_average_1min_before_after": load,
         "recipe": str(a.recipe),
+        "policy": a.policy,
         "threads": a.threads,
         "median_s_per_step": med,
         "first_step": {name: {k: rs[0][k] for k in ("loss", "grad_norm")} for name, rs in runs.items()},
@@ -172,12 +221,15 @@ def main(argv: list[str] | None = None) -> int:
         result["speedup"] = med["baseline"] / med["this tree"]
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "bench_train_step.json").write_text(json.dumps(result, indent=1))
+    what = (
+        ("Planner", "train_coarse args") if a.policy == "coarse" else ("Motor-policy", "train_fine bc_args")
+    )
     lines = [
-        "# Planner training step, side by side",
+        f"# {what[0]} training step, side by side",
         "",
         f"Command: `{result['command']}`  ",
         f"Machine: {result['machine']}; load average before/after: {load}; {a.threads} torch thread(s); "
-        f"the planner of `{a.recipe.name}`'s train_coarse args. Trees alternate, one fresh process per run.",
+        f"the {what[0].lower()} of `{a.recipe.name}`'s {what[1]}. Trees alternate, one fresh process per run.",
         "",
         "| tree | s per step (median) | first-step loss | first-step grad norm |",
         "|---|---|---|---|",

@@ -282,3 +282,31 @@ def test_the_mirrored_scene_gives_the_mirrored_heightmap(world):
     mirrored = (mine - objects(b.flip(-1), empty.flip(-1))).abs().sum()
     unmirrored = (mine - objects(b, empty)).abs().sum()
     assert mirrored < 0.5 * unmirrored
+
+
+def test_the_heightmap_convolutions_run_channels_last_with_the_contiguous_values_and_gradients():
+    torch.manual_seed(0)
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap"))
+    net = policy.model
+    rng = np.random.default_rng(0)
+    depth = torch.from_numpy((0.9 - 0.05 * (rng.random((3, 1, 240, 320)) > 0.9)).astype(np.float32))
+    ids = policy.tokenizer(["Grasp an object", "Open the drawer", "Cut the apple"])
+    tactile = torch.tensor([[0.0], [1.0], [0.0]])
+    seen = []
+    hook = net.conv1.register_forward_pre_hook(lambda m, args: seen.append(args[0]))
+
+    def latent_and_grads():
+        net.zero_grad()
+        latent = net.encode(depth, ids, tactile)
+        latent.square().sum().backward()
+        return latent.detach(), [p.grad.clone() for p in net.conv1.parameters()]
+
+    fast, fast_grads = latent_and_grads()
+    assert seen[-1].is_contiguous(memory_format=torch.channels_last) and not seen[-1].is_contiguous()
+    hook.remove()
+    plain = net.conv1.forward
+    net.conv1.forward = lambda x: plain(x.contiguous())  # the same network in the default layout
+    ref, ref_grads = latent_and_grads()
+    assert torch.allclose(fast, ref, rtol=1e-4, atol=1e-5)
+    for g, r in zip(fast_grads, ref_grads, strict=True):
+        assert torch.allclose(g, r, rtol=1e-3, atol=1e-5 * float(r.abs().max()))
