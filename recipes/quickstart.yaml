@@ -16,12 +16,13 @@ train_coarse:
     policy.heightmap_max_m: 0.1
     policy.image_crop: "[0.17,0.12,0.58,0.76]"
     policy.tiny_conv_stem: true
-    policy.augment_shift_px: 4
+    policy.tiny_image_size: 64  # 96 (the default) costs 1.5x a step for the same gates (docs/results/bench/quickstart_planner_64px.md)
+    policy.augment_shift_px: 3  # 4 px of 96, scaled
     policy.tiny_dropout: 0.1
     policy.device: cpu
     batch_size: 32
-    steps: 2400  # 1,600 missed the plan gate on a fresh machine (docs/results/bench/quickstart_1600_8e82c4b.md)
-    save_freq: 2400
+    steps: 2000  # at 96 px, 1,600 missed the plan gate on a fresh machine (docs/results/bench/quickstart_1600_8e82c4b.md)
+    save_freq: 2000
     log_freq: 100
     num_workers: 1  # a loader process: the planner trains alone on 2 cores once the motor policy is done
 train_fine:
