@@ -2,7 +2,11 @@
 side (not a test).
 
     python benchmarks/bench_train_step.py --baseline-tree /tmp/erra_before [--policy coarse|fine]
-        [--recipe recipes/quickstart.yaml] [--steps 30] [--reps 3] [--threads 1] [--out outputs/bench_train_step]
+        [--recipe recipes/quickstart.yaml] [--baseline-recipe /tmp/erra_before/recipes/quickstart.yaml]
+        [--steps 30] [--reps 3] [--threads 1] [--out outputs/bench_train_step]
+
+``--baseline-recipe`` (default: ``--recipe``) lets the baseline tree train with its own settings, so a change of
+the recipe is measured with the code beside it.
 
 One step is what ``lerobot-train`` does per batch minus the data loading (the profiles put the loader at a
 tenth of a step, in its own process): ``policy.forward`` on a batch of the recipe's size, ``backward``, the
@@ -177,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         "--policy", choices=("coarse", "fine"), default="coarse", help="which side's training step"
     )
     ap.add_argument("--recipe", type=Path, default=ROOT / "recipes" / "quickstart.yaml")
+    ap.add_argument(
+        "--baseline-recipe", type=Path, help="the recipe the baseline tree trains with (default: --recipe)"
+    )
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
@@ -191,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--steps and --reps must be >= 1")
     if not a.recipe.is_file():
         ap.error(f"no recipe at {a.recipe}")
+    recipes = {"this tree": a.recipe, "baseline": a.baseline_recipe or a.recipe}
+    if not recipes["baseline"].is_file():
+        ap.error(f"no recipe at {recipes['baseline']}")
     trees = {"this tree": (ROOT, sys.executable)}
     if a.baseline_tree is not None:
         if not (a.baseline_tree / "erra_hub").is_dir():
@@ -200,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, list[dict]] = {name: [] for name in trees}
     for rep in range(a.reps):
         for name, (tree, python) in trees.items():
-            r = run_tree(tree, python, a.recipe, a.steps, a.threads, a.policy)
+            r = run_tree(tree, python, recipes[name], a.steps, a.threads, a.policy)
             runs[name].append(r)
             print(f"[progress] rep {rep + 1}/{a.reps} {name}: {r['s_per_step']:.4f} s/step", flush=True)
     load.append(os.getloadavg()[0])
@@ -211,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs",
         "load_average_1min_before_after": load,
         "recipe": str(a.recipe),
+        "baseline_recipe": str(recipes["baseline"]) if "baseline" in trees else None,
         "policy": a.policy,
         "threads": a.threads,
         "median_s_per_step": med,
@@ -222,14 +233,16 @@ def main(argv: list[str] | None = None) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "bench_train_step.json").write_text(json.dumps(result, indent=1))
     what = (
-        ("Planner", "train_coarse args") if a.policy == "coarse" else ("Motor-policy", "train_fine bc_args")
+        ("Planner", "train_coarse args") if a.policy == "coarse" else ("Motor policy", "train_fine bc_args")
     )
     lines = [
         f"# {what[0]} training step, side by side",
         "",
         f"Command: `{result['command']}`  ",
         f"Machine: {result['machine']}; load average before/after: {load}; {a.threads} torch thread(s); "
-        f"the {what[0].lower()} of `{a.recipe.name}`'s {what[1]}. Trees alternate, one fresh process per run.",
+        f"the {what[0].lower()} of `{a.recipe}`'s {what[1]}"
+        + (f" (the baseline tree: `{recipes['baseline']}`'s)" if recipes["baseline"] != a.recipe else "")
+        + ". Trees alternate, one fresh process per run.",
         "",
         "| tree | s per step (median) | first-step loss | first-step grad norm |",
         "|---|---|---|---|",

@@ -167,7 +167,7 @@ class ErraFineHeightmapNetwork(nn.Module):
             tactile = torch.zeros_like(tactile)
         g = self.g_mlp(torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1))
         x = torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1)
-        # Channels-last: oneDNN's 16-channel convolutions (forward and backward) run ~1.4x faster on CPU in
+        # Channels-last: oneDNN's 16-channel convolutions (forward and backward) run 1.2-1.4x faster on CPU in
         # that layout (`benchmarks/bench_train_step.py --policy fine`); the layout changes, not the values.
         f = self.conv1(x.contiguous(memory_format=torch.channels_last))
         f = self.conv2(_film(f, self.film(g)))  # (B, ch, X_BINS, Y_BINS)
