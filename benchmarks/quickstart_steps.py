@@ -217,21 +217,27 @@ def main(argv: list[str] | None = None) -> int:
         "# The quickstart's planner in variants of its recipe",
         "",
         f"Command: `{result['command']}`  ",
-        f"Machine: {result['machine']}. This run trained {len(trained)} of the variants, "
-        f"{min(a.parallel, max(len(trained), 1))} side by side (one thread each, as the quickstart's two); plan success with the oracle skills, {a.trials} trials per task (unseen verb + noun: "
-        f"{a.trials_unseen}), Wilson 95% intervals. Steps, seed and image size are read from each checkpoint's "
+        f"Machine: {result['machine']}. "
+        + (
+            f"This run trained {len(trained)} of the variants, {min(a.parallel, len(trained))} side by side "
+            "(one thread each, as the quickstart's two)"
+            if trained
+            else "This run trained none of the variants (all found)"
+        )
+        + f"; plan success with the oracle skills, {a.trials} trials per task (unseen verb + noun: "
+        f"{a.trials_unseen}), Wilson 95% intervals. Steps, seed, image size and dropout are read from each checkpoint's "
         "`train_config.json`; 'found' = a checkpoint already in the output folder, not trained by this run (no training time "
         "then: it was not measured beside the others).",
         "",
-        "| variant | steps | seed | image px | trained | training loop s | next-step wrong / decisions "
+        "| variant | steps | seed | image px | dropout | trained | training loop s | next-step wrong / decisions "
         "| seen plan | unseen verb + noun plan |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ns, tw = r["next_step"], r["trained_with"]
         train = f"{r['train_loop_s']:.0f}" if r["train_loop_s"] is not None else "-"
         lines.append(
-            f"| {r['variant']} | {tw['steps']} | {tw['seed']} | {tw['tiny_image_size']} | "
+            f"| {r['variant']} | {tw['steps']} | {tw['seed']} | {tw['tiny_image_size']} | {tw['tiny_dropout']} | "
             f"{'here' if r['trained_by_this_run'] else 'found'} | {train} | {ns['wrong']} / {ns['decisions']} "
             f"({100 * (1 - ns['wrong'] / ns['decisions']):.1f}% right) | {pct(r['seen']['total'])} | "
             f"{pct(r['unseen_verb_noun']['total'])} |"
