@@ -16,7 +16,7 @@ train_coarse:
     policy.heightmap_max_m: 0.1
     policy.image_crop: "[0.17,0.12,0.58,0.76]"
     policy.tiny_conv_stem: true
-    policy.tiny_image_size: 64  # 96 (the default) costs 1.5x a step; seen plan 91.2% at 2 seeds vs 91.8 / 94.7% at 96 px, 2,400 steps (docs/results/bench/quickstart_planner_64px.md)
+    policy.tiny_image_size: 64  # 96 (the default) costs 1.7x a step (bench_train_step_coarse_64px.md); seen plan 91.2% at 2 seeds vs 91.8 / 94.7% at 96 px, 2,400 steps (docs/results/bench/quickstart_planner_64px.md)
     policy.augment_shift_px: 3  # 4 px of 96, scaled
     policy.tiny_dropout: 0.1
     policy.device: cpu
