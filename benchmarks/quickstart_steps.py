@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     variants: dict[str, dict] = {}
     try:
         if a.steps:
-            variants |= {f"s{int(x)}": {"steps": int(x), "save_freq": int(x)} for x in a.steps.split(",")}
+            variants |= dict(parse_variant(f"s{int(x)}:steps={int(x)}") for x in a.steps.split(","))
         variants |= dict(parse_variant(v) for v in a.variant)
     except ValueError as e:
         ap.error(str(e))

@@ -146,7 +146,6 @@ def test_augmentations_are_validated():
 
 
 def test_heightmap_channels_sets_the_width_and_old_configs_keep_16(tmp_path):
-
     wide = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_channels=24))
     assert wide.model.conv1[0].out_channels == 24 and wide.model.xy_logits.in_channels == 24
     wide.save_pretrained(tmp_path / "wide")
@@ -159,7 +158,6 @@ def test_heightmap_channels_sets_the_width_and_old_configs_keep_16(tmp_path):
 def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
     """heightmap_cells_per_bin=4 (0.5 cm cells) projects every pixel onto a grid twice as fine, pools to the
     same 2 cm action bins, and a BC step runs on it."""
-
     from erra_hub.policies.heightmap import HeightmapProjector
 
     depth = torch.full((2, 1, 240, 320), 0.9)  # a smooth surface: heights change little within a cell
@@ -192,7 +190,6 @@ def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
 def test_late_film_lets_the_instruction_choose_among_the_context_features(tmp_path):
     """With the early FiLM switched off, only heightmap_late_film makes the x/y map depend on the words;
     zero-initialised, it starts as the one-FiLM network; it is saved and validated."""
-
     depth = torch.rand(1, 1, 240, 320) * 0.05 + 0.88
     texts = ["Grasp a round object", "Grasp an object"]
 
