@@ -25,12 +25,29 @@ HEIGHTMAP_UNIT_M = 0.1  # HeightmapProjector's output is height / HEIGHTMAP_UNIT
 
 class HeightmapProjector(nn.Module):
     """(B, 1, H, W) depth metres -> (B, 1, X_BINS*c, Y_BINS*c) heights above the table / HEIGHTMAP_UNIT_M,
-    with c = ``cells_per_bin`` (default ``CELLS_PER_BIN``: 1 cm cells)."""
+    with c = ``cells_per_bin`` (default ``CELLS_PER_BIN``: 1 cm cells).
 
-    def __init__(self, cells_per_bin: int = CELLS_PER_BIN):
+    ``ceiling_m``: points higher than this are left out, as if unseen. A cell holds the highest point
+    that falls in it, so without a ceiling the arm waiting at the travel height (0.26 m) covers what lies
+    under it, although the oblique camera sees most of that below the arm: with a ceiling above the
+    tallest fixture (0.15 m), those cells show the objects. None: every point (the planner, and
+    fine checkpoints before ``heightmap_ceiling_m``). ``above_layer`` (needs a ceiling): a second output
+    channel holds the points above the ceiling (the arm and what it holds), so both are seen and neither
+    hides the other: (B, 2, ...) = [up to the ceiling, above it].
+    """
+
+    def __init__(
+        self, cells_per_bin: int = CELLS_PER_BIN, ceiling_m: float | None = None, above_layer: bool = False
+    ):
         super().__init__()
+        if above_layer and ceiling_m is None:
+            raise ValueError("above_layer needs a ceiling_m (it holds the points above it)")
+        self.above_layer = above_layer
         if cells_per_bin < 1:
             raise ValueError(f"cells_per_bin must be >= 1, got {cells_per_bin}")
+        if ceiling_m is not None and not 0.0 < ceiling_m <= MAX_HEIGHT_M:
+            raise ValueError(f"ceiling_m must be in (0, {MAX_HEIGHT_M}] m or None, got {ceiling_m}")
+        self.ceiling_m = ceiling_m
         self.register_buffer(
             "cam2world", torch.tensor(camera_to_world(), dtype=torch.float32), persistent=False
         )
@@ -59,8 +76,18 @@ class HeightmapProjector(nn.Module):
         yi = (((eye[1] - self.y0) + d * ray[1]) / self.cell).floor().long()
         z = (eye[2] + d * ray[2]).clamp(0.0, MAX_HEIGHT_M)
         ok = (xi >= 0) & (xi < self.nx) & (yi >= 0) & (yi < self.ny) & (d > 0)
+        if self.ceiling_m is None:
+            return self._scatter(xi, yi, z, ok)
+        below = self._scatter(xi, yi, z, ok & (z <= self.ceiling_m))
+        if not self.above_layer:
+            return below
+        return torch.cat([below, self._scatter(xi, yi, z, ok & (z > self.ceiling_m))], dim=1)
+
+    def _scatter(self, xi: Tensor, yi: Tensor, z: Tensor, ok: Tensor) -> Tensor:
+        """(B, 1, nx, ny): per cell the highest of the points where ``ok``, / HEIGHTMAP_UNIT_M (0: none)."""
+        b = z.shape[0]
         flat = torch.where(ok, xi * self.ny + yi, 0).view(b, -1)
         vals = torch.where(ok, z, 0.0).view(b, -1)
-        out = torch.zeros(b, self.nx * self.ny, device=d.device, dtype=d.dtype)
+        out = torch.zeros(b, self.nx * self.ny, device=z.device, dtype=z.dtype)
         out = out.scatter_reduce(1, flat, vals, reduce="amax", include_self=True)
         return (out.view(b, 1, self.nx, self.ny) / HEIGHTMAP_UNIT_M).contiguous()

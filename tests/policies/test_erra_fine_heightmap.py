@@ -155,6 +155,38 @@ def test_heightmap_channels_sets_the_width_and_old_configs_keep_16(tmp_path):
         ErraFineConfig(encoder="heightmap", heightmap_channels=0)
 
 
+def test_the_heightmap_ceiling_reaches_the_projector_and_old_configs_keep_every_point(tmp_path):
+    ceiled = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_ceiling_m=0.18))
+    assert ceiled.model.project.ceiling_m == 0.18
+    ceiled.save_pretrained(tmp_path / "ceiled")
+    assert ErraFinePolicy.from_pretrained(tmp_path / "ceiled").model.project.ceiling_m == 0.18
+    assert (
+        ErraFineConfig(encoder="heightmap").heightmap_ceiling_m is None
+    )  # as earlier checkpoints were trained
+    depth = torch.full((1, 1, 240, 320), 0.9)
+    depth[..., 100:140, 140:180] = 0.5  # a blob about 0.3 m above the table, the arm's height
+    bare, cut = (
+        p.model.project(depth) for p in (ErraFinePolicy(ErraFineConfig(encoder="heightmap")), ceiled)
+    )
+    assert bare.max() > 1.8 and cut.max() <= 1.8  # heights / 0.1 m
+    with pytest.raises(ValueError, match="heightmap_ceiling_m needs encoder='heightmap'"):
+        ErraFineConfig(encoder="image", heightmap_ceiling_m=0.18)
+    for bad in (0.0, -0.1, 0.5):
+        with pytest.raises(ValueError, match="heightmap_ceiling_m must be in"):
+            ErraFineConfig(encoder="heightmap", heightmap_ceiling_m=bad)
+    # the above layer: a second input channel, what the ceiling cut off
+    layered = ErraFinePolicy(
+        ErraFineConfig(encoder="heightmap", heightmap_ceiling_m=0.18, heightmap_above_layer=True)
+    )
+    below, above = layered.model.project(depth)[0]
+    assert torch.equal(below[None], cut[0]) and above.max() > 1.8
+    assert layered.model.conv1[0].in_channels == 4  # two layers and the two coordinate channels
+    ids = layered.tokenizer(["Grasp an object"])
+    assert layered.model(depth, ids, torch.zeros(1, 1)).logits.shape == (1, sum(ACTION_NVEC))
+    with pytest.raises(ValueError, match="heightmap_above_layer needs heightmap_ceiling_m"):
+        ErraFineConfig(encoder="heightmap", heightmap_above_layer=True)
+
+
 def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
     """heightmap_cells_per_bin=4 (0.5 cm cells) projects every pixel onto a grid twice as fine, pools to the
     same 2 cm action bins, and a BC step runs on it."""

@@ -13,6 +13,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from erra_hub.core.actions import ACTION_NVEC
 from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_HEIGHT, DEPTH_KEY, DEPTH_WIDTH
 from erra_hub.policies.checks import DEPTH_UNITS
+from erra_hub.policies.heightmap import MAX_HEIGHT_M
 
 SCHEDULERS = ("none", "cosine")
 
@@ -104,6 +105,15 @@ class ErraFineConfig(PreTrainedConfig):
     # whole object (about +-17 cm), not only among the first 3x3 features (+-2 cm). False: the one early
     # FiLM of earlier checkpoints.
     heightmap_late_film: bool = False
+    # heightmap encoder only: depth points higher than this (metres above the table) are left out of the
+    # heightmap. A cell holds its highest point, so the arm waiting at the travel height hid the objects
+    # under it from the first primitive of every skill; the tallest fixture is 0.15 m, a bottle at most
+    # 0.152 m, the hand at the travel height 0.26 m (docs/motor.md). None: every point, as checkpoints
+    # before this option were trained.
+    heightmap_ceiling_m: float | None = None
+    # heightmap encoder, with a ceiling: the points above it (the arm and what it holds) as a second heightmap
+    # channel, so the network still sees the hand and the held knife without them hiding the scene.
+    heightmap_above_layer: bool = False
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -163,6 +173,15 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(
                 "heightmap_late_film needs encoder='heightmap' (it modulates the heightmap features)"
             )
+        if self.heightmap_ceiling_m is not None:
+            if self.encoder != "heightmap":
+                raise ValueError("heightmap_ceiling_m needs encoder='heightmap' (it crops the heightmap)")
+            if not 0.0 < self.heightmap_ceiling_m <= MAX_HEIGHT_M:
+                raise ValueError(
+                    f"heightmap_ceiling_m must be in (0, {MAX_HEIGHT_M}] m or None, got {self.heightmap_ceiling_m}"
+                )
+        if self.heightmap_above_layer and self.heightmap_ceiling_m is None:
+            raise ValueError("heightmap_above_layer needs heightmap_ceiling_m (it holds the points above it)")
         if self.depth_unit not in DEPTH_UNITS:
             raise ValueError(f"depth_unit must be one of {DEPTH_UNITS}, got {self.depth_unit!r}")
         if self.encoder not in ("image", "heightmap"):

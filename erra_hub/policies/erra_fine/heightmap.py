@@ -105,13 +105,16 @@ class ErraFineHeightmapNetwork(nn.Module):
         self.config = config
         ch = config.heightmap_channels
         cells = config.heightmap_cells_per_bin
-        self.project = HeightmapProjector(cells)
+        self.project = HeightmapProjector(cells, config.heightmap_ceiling_m, config.heightmap_above_layer)
         self.text_encoder = ActionLanguageEncoder(
             len(config.vocab), config.max_language_tokens, config.word_embedding_dim, config.language_dim
         )
         self.g_mlp = nn.Sequential(nn.Linear(config.language_dim + 1, config.g_hidden_dim), nn.ReLU())
         self.conv1 = nn.Sequential(
-            nn.Conv2d(3, ch, 3, padding=1), nn.ReLU(), nn.Conv2d(ch, ch, 3, padding=1), nn.ReLU()
+            nn.Conv2d(2 + (2 if config.heightmap_above_layer else 1), ch, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(ch, ch, 3, padding=1),
+            nn.ReLU(),
         )
         self.film = nn.Linear(config.g_hidden_dim, 2 * ch)  # language- and touch-conditioned features
         self.conv2 = nn.Sequential(
