@@ -185,12 +185,11 @@ def _retreat(world: World, close: bool, yaw_rad: float | None = None, x_m: float
 
 
 def _grasp_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
-    """Descend on the target and close (k = 0), lift (k = 1); a knife is lifted and withdrawn towards the robot
-    (``CUT_WITHDRAW_X_M``): lifted where it lay, the arm holding it hid the object to cut from the camera."""
+    """Descend on the target and close (k = 0), lift (k = 1)."""
     if ctx.target is None:
         return _retreat(world, False)
-    if k > 0:  # a knife is lifted off the line between the camera and the table, as after a cut
-        return _retreat(world, True, x_m=CUT_WITHDRAW_X_M if world.held_knife() is not None else None)
+    if k > 0:
+        return _retreat(world, True)
     pos = world.position(ctx.target)
     yaw = world.yaw(ctx.target) if world.objects[ctx.target].role == KNIFE else _grasp_yaw(world, ctx.target)
     return _with_z(pose_to_action(pos[0], pos[1], 0.0, yaw, True), _grasp_level(world, ctx.target))

@@ -129,33 +129,6 @@ def test_an_indefinite_grasp_succeeds_on_any_object_of_its_kind_but_not_on_other
     assert not skill_succeeded(world, named)
 
 
-def test_after_the_knife_is_grasped_the_camera_sees_the_object_to_cut(world):
-    """The grasp of the knife ends with it withdrawn towards the robot: lifted where it lay, the arm holding it
-    stood between the camera and the object to cut in about one cut of seven (docs/motor.md)."""
-    import torch
-
-    from erra_hub.core.actions import X_MIN, X_STEP, Y_MIN, Y_STEP
-    from erra_hub.policies.heightmap import CELLS_PER_BIN, HEIGHTMAP_UNIT_M, HeightmapProjector
-
-    cell = X_STEP / CELLS_PER_BIN
-    checked = 0
-    for seed in range(1, 60, 2):
-        ep = Episode(world, "cut_object", seed)
-        if ep.oracle_next_step() != "Grasp the knife":  # some episodes start with the knife in the hand
-            continue
-        checked += 1
-        run_skill(world, "Grasp the knife")
-        assert world.held_knife() is not None
-        target = ep.task.spec.cuttable
-        heights = HeightmapProjector()(torch.from_numpy(ep.observe().depth_m[None, None]).float())[0, 0]
-        x, y = world.position(target)[:2]
-        i, j = int((x - X_MIN + X_STEP / 2) / cell), int((y - Y_MIN + Y_STEP / 2) / cell)
-        seen = float(heights[i - 1 : i + 2, j - 1 : j + 2].max()) * HEIGHTMAP_UNIT_M
-        top = float(world.aabb(target)[1][2])
-        assert abs(seen - top) < 0.01, (seed, seen, top)  # the object's own top, seen past the arm
-    assert checked >= 10
-
-
 @pytest.mark.parametrize("task_id", ["cut_with_knife", "cut_object"])
 def test_after_a_cut_the_camera_sees_the_halves(world, task_id):
     """The cut ends with the knife withdrawn towards the robot: the halves' gap is what tells the planner the
