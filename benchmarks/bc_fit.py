@@ -33,22 +33,11 @@ from bench_fine import load_policy  # noqa: E402
 BATCH = 64
 
 
-def _batches(ds, batch: int):
-    for start in range(0, len(ds), batch):
-        items = [ds[i] for i in range(start, min(start + batch, len(ds)))]
-        yield {
-            k: torch.stack([it[k] for it in items])
-            if torch.is_tensor(items[0][k])
-            else [it[k] for it in items]
-            for k in items[0]
-        }
-
-
 def fit(policy, ds) -> dict[str, dict]:
     """``{"<skill>/k<primitive>": {"n", "xy_within_1_bin", "exact"}}`` over every frame of ``ds``."""
     scale = 1e-3 if policy.config.depth_unit == "mm" else 1.0  # the dataset stores millimetres
     counts: dict[str, list[int]] = defaultdict(lambda: [0, 0, 0])
-    for b in _batches(ds, BATCH):
+    for b in torch.utils.data.DataLoader(ds, batch_size=BATCH):  # in order; strings batch as lists
         b[DEPTH_KEY] = b[DEPTH_KEY].float() * scale
         with torch.no_grad():
             decided = policy.select_action(b).long()

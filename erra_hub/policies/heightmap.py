@@ -23,6 +23,17 @@ MAX_HEIGHT_M = 0.3
 HEIGHTMAP_UNIT_M = 0.1  # HeightmapProjector's output is height / HEIGHTMAP_UNIT_M
 
 
+def check_ceiling(
+    ceiling_m: float | None, above_layer: bool, names: tuple[str, str] = ("ceiling_m", "above_layer")
+) -> None:
+    """Raises ValueError unless ``ceiling_m`` is None or in (0, MAX_HEIGHT_M] and ``above_layer`` has a ceiling
+    (``names``: what the caller calls the two, e.g. a config's fields)."""
+    if ceiling_m is not None and not 0.0 < ceiling_m <= MAX_HEIGHT_M:
+        raise ValueError(f"{names[0]} must be in (0, {MAX_HEIGHT_M}] m or None, got {ceiling_m}")
+    if above_layer and ceiling_m is None:
+        raise ValueError(f"{names[1]} needs {names[0]} (it holds the points above it)")
+
+
 class HeightmapProjector(nn.Module):
     """(B, 1, H, W) depth metres -> (B, 1, X_BINS*c, Y_BINS*c) heights above the table / HEIGHTMAP_UNIT_M,
     with c = ``cells_per_bin`` (default ``CELLS_PER_BIN``: 1 cm cells).
@@ -40,14 +51,10 @@ class HeightmapProjector(nn.Module):
         self, cells_per_bin: int = CELLS_PER_BIN, ceiling_m: float | None = None, above_layer: bool = False
     ):
         super().__init__()
-        if above_layer and ceiling_m is None:
-            raise ValueError("above_layer needs a ceiling_m (it holds the points above it)")
-        self.above_layer = above_layer
         if cells_per_bin < 1:
             raise ValueError(f"cells_per_bin must be >= 1, got {cells_per_bin}")
-        if ceiling_m is not None and not 0.0 < ceiling_m <= MAX_HEIGHT_M:
-            raise ValueError(f"ceiling_m must be in (0, {MAX_HEIGHT_M}] m or None, got {ceiling_m}")
-        self.ceiling_m = ceiling_m
+        check_ceiling(ceiling_m, above_layer)
+        self.ceiling_m, self.above_layer = ceiling_m, above_layer
         self.register_buffer(
             "cam2world", torch.tensor(camera_to_world(), dtype=torch.float32), persistent=False
         )

@@ -60,5 +60,5 @@ def test_a_ceiling_shows_the_object_the_arm_waits_above():
     assert float(above.min()) == 0.0 and ((above > 0) == (bare > 0.18)).all()
     with pytest.raises(ValueError, match="ceiling_m"):
         HeightmapProjector(ceiling_m=0.0)
-    with pytest.raises(ValueError, match="above_layer needs a ceiling_m"):
+    with pytest.raises(ValueError, match="above_layer needs ceiling_m"):
         HeightmapProjector(above_layer=True)

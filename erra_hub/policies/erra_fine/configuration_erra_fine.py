@@ -13,7 +13,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from erra_hub.core.actions import ACTION_NVEC
 from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_HEIGHT, DEPTH_KEY, DEPTH_WIDTH
 from erra_hub.policies.checks import DEPTH_UNITS
-from erra_hub.policies.heightmap import MAX_HEIGHT_M
+from erra_hub.policies.heightmap import check_ceiling
 
 SCHEDULERS = ("none", "cosine")
 
@@ -173,15 +173,13 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(
                 "heightmap_late_film needs encoder='heightmap' (it modulates the heightmap features)"
             )
-        if self.heightmap_ceiling_m is not None:
-            if self.encoder != "heightmap":
-                raise ValueError("heightmap_ceiling_m needs encoder='heightmap' (it crops the heightmap)")
-            if not 0.0 < self.heightmap_ceiling_m <= MAX_HEIGHT_M:
-                raise ValueError(
-                    f"heightmap_ceiling_m must be in (0, {MAX_HEIGHT_M}] m or None, got {self.heightmap_ceiling_m}"
-                )
-        if self.heightmap_above_layer and self.heightmap_ceiling_m is None:
-            raise ValueError("heightmap_above_layer needs heightmap_ceiling_m (it holds the points above it)")
+        if self.heightmap_ceiling_m is not None and self.encoder != "heightmap":
+            raise ValueError("heightmap_ceiling_m needs encoder='heightmap' (it crops the heightmap)")
+        check_ceiling(
+            self.heightmap_ceiling_m,
+            self.heightmap_above_layer,
+            ("heightmap_ceiling_m", "heightmap_above_layer"),
+        )
         if self.depth_unit not in DEPTH_UNITS:
             raise ValueError(f"depth_unit must be one of {DEPTH_UNITS}, got {self.depth_unit!r}")
         if self.encoder not in ("image", "heightmap"):
