@@ -7,7 +7,9 @@ For the test seeds of ``erra_hub/ErraSkill-v0`` (the seeds ``bench_fine.py`` pla
 object's pixels in the camera's segmentation image as the episode starts, divided by its pixels in the same
 scene with the arm turned away and the held object taken out of view (rendered only: nothing is stepped, and
 both are put back). 1.0: nothing of the robot hides the target; 0: the arm or what it holds hides all of it.
-``--mark SEEDS`` lists those seeds apart (e.g. the test seeds that every policy fails).
+``--mark SEEDS`` lists those seeds apart (e.g. the test seeds that every policy fails). ``--primitive K``
+measures before the skill's primitive K instead, after the scripted skill's first K (e.g. 1 for the cut, whose
+first primitive withdraws the knife and second acts on the target).
 
 Writes ``<out>/target_visibility.json`` and ``<out>/target_visibility.md``.
 """
@@ -69,8 +71,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes-per-skill", type=int, default=50)
     ap.add_argument("--max-seeds", type=int, default=2000)
     ap.add_argument("--mark", default="", help="comma-separated test seeds to list apart")
+    ap.add_argument("--primitive", type=int, default=0, help="measure before this primitive of the skill")
     ap.add_argument("--out", default="outputs/target_visibility")
     args = ap.parse_args(argv)
+    if args.primitive < 0:
+        ap.error(f"--primitive must be >= 0, got {args.primitive}")
     valid = {s.value for s in Skill}
     skills = [s for s in args.skills.split(",") if s]
     if not skills or any(s not in valid for s in skills):
@@ -85,8 +90,13 @@ def main(argv: list[str] | None = None) -> None:
         if skill not in skills or len(rows[skill]) >= args.episodes_per_skill:
             continue
         u = env.unwrapped
+        if args.primitive >= u.ctx.step.length:
+            ap.error(f"--primitive {args.primitive}: {skill!r} has {u.ctx.step.length} primitives")
+        terminated = truncated = False
+        for _ in range(args.primitive):  # the scripted skill's first primitives
+            _, _, terminated, truncated, info = env.step(info["oracle_action"])
         target = u.ctx.target
-        if target is not None:
+        if target is not None and not (terminated or truncated):
             rows[skill].append(
                 {"seed": seed, "text": info["action_language"], "visibility": visibility(u.world, target)}
             )
@@ -111,7 +121,10 @@ def main(argv: list[str] | None = None) -> None:
         "episodes": dict(rows),
     }
     lines = [
-        "# How much of the target the camera sees at a skill's first observation",
+        "# How much of the target the camera sees at a skill's first observation"
+        if not args.primitive
+        else f"# How much of the target the camera sees before a skill's primitive {args.primitive} "
+        f"(after the scripted skill's first {args.primitive})",
         "",
         f"Command: `{result['command']}`",
         "",
