@@ -8,8 +8,8 @@ object's pixels in the camera's segmentation image as the episode starts, divide
 scene with the arm turned away and the held object taken out of view (rendered only: nothing is stepped, and
 both are put back). 1.0: nothing of the robot hides the target; 0: the arm or what it holds hides all of it.
 ``--mark SEEDS`` lists those seeds apart (e.g. the test seeds that every policy fails). ``--primitive K``
-measures before the skill's primitive K instead, after the scripted skill's first K (e.g. 1 for the cut, whose
-first primitive withdraws the knife and second acts on the target).
+measures before the skill's primitive K instead, after the scripted skill's first K (the cut of 7bde1ef, reverted,
+began by withdrawing the knife: ``--primitive 1`` measured its target before the blade came down).
 
 Writes ``<out>/target_visibility.json`` and ``<out>/target_visibility.md``.
 """
