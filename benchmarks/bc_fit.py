@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY
+from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, PRIMITIVE_INDEX_KEY
 from erra_hub.core.language import TEMPLATES, parse_step
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -45,7 +45,7 @@ def fit(policy, ds) -> dict[str, dict]:
         near = (decided[:, :2] - label[:, :2]).abs().amax(1) <= 1
         exact = (decided == label).all(1)
         for j, text in enumerate(b[ACTION_LANGUAGE_KEY]):
-            c = counts[f"{parse_step(text).skill.value}/k{int(b['primitive_index'][j])}"]
+            c = counts[f"{parse_step(text).skill.value}/k{int(b[PRIMITIVE_INDEX_KEY][j])}"]
             c[0] += 1
             c[1] += int(near[j])
             c[2] += int(exact[j])
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset(args.repo_id, root=root)
-    missing = {"action", "primitive_index", ACTION_LANGUAGE_KEY, DEPTH_KEY} - set(ds.features)
+    missing = {"action", PRIMITIVE_INDEX_KEY, ACTION_LANGUAGE_KEY, DEPTH_KEY} - set(ds.features)
     if missing:
         ap.error(f"--dataset-root {root} is not a rollouts dataset: no {sorted(missing)}")
     result = {

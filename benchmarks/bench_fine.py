@@ -70,7 +70,12 @@ def run_skill(
         if policy is None:
             action = info["oracle_action"]
         else:
-            action = policy.act(obs["depth"][None], [obs["action_language"]], obs["tactile"])[0]
+            action = policy.act(
+                obs["depth"][None],
+                [obs["action_language"]],
+                obs["tactile"],
+                primitive_index=[obs["primitive_index"]],
+            )[0]
         if trace is not None:
             trace.append(
                 (
@@ -274,12 +279,13 @@ def act_latency(policy: ErraFinePolicy, n: int = 200) -> dict:
     obs, _ = env.reset(seed=episode_seed("test", 0))
     env.close()
     depth, text, tactile = obs["depth"][None], [obs["action_language"]], obs["tactile"]
+    k = [obs["primitive_index"]]
     for _ in range(10):
-        policy.act(depth, text, tactile)
+        policy.act(depth, text, tactile, primitive_index=k)
     ts = []
     for _ in range(n):
         t = time.perf_counter()
-        policy.act(depth, text, tactile)
+        policy.act(depth, text, tactile, primitive_index=k)
         ts.append(time.perf_counter() - t)
     return {"p50_ms": 1e3 * float(np.median(ts)), "p90_ms": 1e3 * float(np.percentile(ts, 90)), "calls": n}
 

@@ -14,6 +14,7 @@ OBS_DEPTH = "depth"  # (H, W) float32 metres
 OBS_TACTILE = "tactile"  # (1,) float32 in {0, 1}
 OBS_INSTRUCTION = "instruction"  # ErraTask-v0: str
 OBS_ACTION_LANGUAGE = "action_language"  # ErraSkill-v0: str
+OBS_PRIMITIVE_INDEX = "primitive_index"  # ErraSkill-v0: int, primitives of the step already executed
 
 # LeRobot dataset / policy batch keys.
 DEPTH_KEY = "observation.images.depth"  # image feature (H, W, 1) float32 metres; batches: (B, 1, H, W)
@@ -21,6 +22,9 @@ STATE_KEY = "observation.state"  # (1,) float32: the tactile bit (where lerobot-
 NEXT_STEP_KEY = "observation.next_step"  # coarse pairs: label, the next action-language step (str)
 PLAN_KEY = "observation.remaining_plan"  # coarse pairs: the oracle's remaining plan joined by "; " (str)
 ACTION_LANGUAGE_KEY = "observation.action_language"  # rollouts: the step being executed (str)
+# rollouts: (1,) int64, the index of the frame's primitive within its step (0, 1, ...); an observation because the
+# step's primitives share the step's text, and an ``erra_fine`` policy may read it (``use_primitive_index``)
+PRIMITIVE_INDEX_KEY = "observation.primitive_index"
 ACTION_KEY = "action"  # rollouts: (5,) float32 bins (x, y, z, yaw, close)
 TARGET_POSE_KEY = "target_pose"  # rollouts: (4,) float32 x_m, y_m, z_m, yaw_rad commanded
 TASK_ID_KEY = "task_id"  # str

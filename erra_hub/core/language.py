@@ -70,6 +70,7 @@ SKILL_LENGTH: dict[Skill, int] = {
     Skill.CUT: 2,  # blade down through the object, lift
     Skill.DONE: 0,
 }
+MAX_SKILL_LENGTH = max(SKILL_LENGTH.values())  # the most primitives in one step
 
 PLAN_SEPARATOR = "; "
 DONE = TEMPLATES[Skill.DONE]

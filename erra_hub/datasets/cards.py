@@ -50,7 +50,7 @@ FEATURE_DOCS: dict[str, str] = {
     REWARD_KEY: "1.0 on the last primitive of a step whose skill succeeded, else 0.0",
     DONE_KEY: "last primitive of the step (end of a fine-MDP episode)",
     SUCCESS_KEY: "the step's skill predicate holds after this primitive",
-    PRIMITIVE_INDEX_KEY: "index of the primitive within its step",
+    PRIMITIVE_INDEX_KEY: "index of the primitive within its step (0, 1, ...); an `erra_fine` input with use_primitive_index",
     TASK_ID_KEY: "ERRA task id (17 tasks)",
     FAMILY_KEY: "task family: short, long or hybrid",
     SCENE_KEY: "scene: L1-L4, H1-H3",

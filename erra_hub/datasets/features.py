@@ -8,7 +8,8 @@ of ``float32`` metres. LeRobot converts on read: ``LeRobotDataset(..., depth_out
 
 Strings a policy must receive in its batch carry an ``observation.`` prefix (LeRobot's
 ``batch_to_transition`` drops other custom keys); bookkeeping strings (task id, family, scene,
-split) do not, so ``dataset_to_policy_features`` ignores them.
+split) do not, so ``dataset_to_policy_features`` ignores them. The primitive index of a rollout frame is
+an observation (``observation.primitive_index``) for the same reason: an ``erra_fine`` policy may read it.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from erra_hub.core.constants import (
     FAMILY_KEY,
     NEXT_STEP_KEY,
     PLAN_KEY,
+    PRIMITIVE_INDEX_KEY,
     SCENE_KEY,
     SEED_KEY,
     SPLIT_KEY,
@@ -45,7 +47,6 @@ REWARD_KEY = "next.reward"  # rollouts: 1.0 on the last primitive of a step whos
 DONE_KEY = "next.done"  # rollouts: the last primitive of an action-language step (end of a fine-MDP episode)
 SUCCESS_KEY = "next.success"  # rollouts: the step's skill predicate holds after this primitive
 EPISODE_SUCCESS_KEY = "episode_success"  # both: the whole oracle task episode succeeded
-PRIMITIVE_INDEX_KEY = "primitive_index"  # rollouts: index of the primitive within its step (0, 1, ...)
 
 DEPTH_DTYPE = np.uint16
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+from gymnasium import spaces
 
 from erra_hub.core.actions import action_to_pose, validate_action
-from erra_hub.core.constants import OBS_ACTION_LANGUAGE
-from erra_hub.core.language import DONE
+from erra_hub.core.constants import OBS_ACTION_LANGUAGE, OBS_PRIMITIVE_INDEX
+from erra_hub.core.language import DONE, MAX_SKILL_LENGTH
 from erra_hub.envs.episode import Episode
 from erra_hub.envs.task_env import ErraEnvBase, erra_observation_space
 from erra_hub.tasks import resolve_task_ids
@@ -25,7 +26,8 @@ class ErraSkillEnv(ErraEnvBase):
 
     ## Observation Space
     ``Dict(depth: Box(0, 2.6, (240, 320), float32) metres, tactile: Box(0, 1, (1,), float32),
-    action_language: Text)``.
+    action_language: Text, primitive_index: Discrete(MAX_SKILL_LENGTH + 1))``; ``primitive_index`` counts
+    the step's primitives already executed (0 at reset, the skill's length in the last observation).
 
     ## Action Space
     ``MultiDiscrete((24, 33, 8, 8, 2))`` (x, y, z, yaw, close bins); with the knife held, (x, y) place
@@ -61,7 +63,12 @@ class ErraSkillEnv(ErraEnvBase):
     ):
         super().__init__(render_mode)
         self.task_ids = resolve_task_ids(tasks)
-        self.observation_space = erra_observation_space(OBS_ACTION_LANGUAGE)
+        self.observation_space = spaces.Dict(
+            {
+                **erra_observation_space(OBS_ACTION_LANGUAGE).spaces,
+                OBS_PRIMITIVE_INDEX: spaces.Discrete(MAX_SKILL_LENGTH + 1),
+            }
+        )
         self.ctx: SkillContext | None = None
         self.k = 0
         self.continue_task = bool(continue_task)
@@ -73,6 +80,7 @@ class ErraSkillEnv(ErraEnvBase):
         self._last_depth = o.depth_m
         d = o.as_dict()
         d[OBS_ACTION_LANGUAGE] = self.ctx.step.text
+        d[OBS_PRIMITIVE_INDEX] = self.k
         return d
 
     def _oracle_next(self):

@@ -83,7 +83,9 @@ class PolicySkills:
         self.name = name
 
     def action(self, episode: Episode, ctx: SkillContext, k: int, obs: Observation) -> np.ndarray | None:
-        return self.policy.act(obs.depth_m[None], [ctx.step.text], np.array([obs.tactile]))[0]
+        return self.policy.act(
+            obs.depth_m[None], [ctx.step.text], np.array([obs.tactile]), primitive_index=[k]
+        )[0]
 
 
 # ------------------------------------------------------------------------------------------------

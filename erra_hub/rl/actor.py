@@ -10,7 +10,14 @@ from __future__ import annotations
 import numpy as np
 
 from erra_hub.core.actions import ACTION_NVEC
-from erra_hub.core.constants import DEPTH_HEIGHT, DEPTH_WIDTH, OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_TACTILE
+from erra_hub.core.constants import (
+    DEPTH_HEIGHT,
+    DEPTH_WIDTH,
+    OBS_ACTION_LANGUAGE,
+    OBS_DEPTH,
+    OBS_PRIMITIVE_INDEX,
+    OBS_TACTILE,
+)
 
 
 def check_fine_config(cfg, source: str) -> None:
@@ -86,4 +93,5 @@ class CheckpointActor:
             [str(obs[OBS_ACTION_LANGUAGE])],
             np.asarray(obs[OBS_TACTILE]).reshape(1),
             deterministic=self.deterministic,
+            primitive_index=None if OBS_PRIMITIVE_INDEX not in obs else [int(obs[OBS_PRIMITIVE_INDEX])],
         )[0]

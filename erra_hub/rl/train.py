@@ -271,6 +271,11 @@ class FinePPORun:
         torch.set_num_threads(cfg.torch_threads)
         set_random_seed(cfg.seed)  # before the policy is built: a from-scratch init depends on the seed
         self.policy = self._make_policy()
+        if self.policy.config.use_primitive_index:  # before any env starts
+            raise ValueError(
+                "PPO does not feed the primitive index: this erra_fine policy has use_primitive_index=True "
+                "(train it with BC / erra-dagger, or PPO a policy without it)"
+            )
         self.venv = self._make_venv()
         self.model = PPO(
             ErraFineActorCriticPolicy,

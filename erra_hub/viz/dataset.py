@@ -18,6 +18,7 @@ from erra_hub.core.constants import (
     DEPTH_KEY,
     NEXT_STEP_KEY,
     PLAN_KEY,
+    PRIMITIVE_INDEX_KEY,
     SEED_KEY,
     STATE_KEY,
     TARGET_POSE_KEY,
@@ -28,7 +29,7 @@ from erra_hub.viz.logger import STEP_FAILED, STEP_SUCCESS, EpisodeLogger, plan_a
 COARSE, ROLLOUTS = "coarse", "rollouts"
 # Names as in erra_hub.datasets.features (not imported: that module is another layer's and may move).
 DONE_KEY, SUCCESS_KEY = "next.done", "next.success"
-EPISODE_SUCCESS_KEY, PRIMITIVE_INDEX_KEY = "episode_success", "primitive_index"
+EPISODE_SUCCESS_KEY = "episode_success"
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,14 @@ from gymnasium.utils.env_checker import check_env
 
 import erra_hub  # noqa: F401  (registers the envs)
 from erra_hub.core.actions import DONE_ACTION
-from erra_hub.core.constants import OBS_ACTION_LANGUAGE, OBS_DEPTH, OBS_INSTRUCTION, OBS_TACTILE
-from erra_hub.core.language import is_step
+from erra_hub.core.constants import (
+    OBS_ACTION_LANGUAGE,
+    OBS_DEPTH,
+    OBS_INSTRUCTION,
+    OBS_PRIMITIVE_INDEX,
+    OBS_TACTILE,
+)
+from erra_hub.core.language import is_step, parse_step
 
 
 def test_import_does_not_load_pybullet():
@@ -85,12 +91,16 @@ def test_skill_env_episode_and_rewards():
     try:
         obs, info = env.reset(seed=2)
         assert is_step(obs[OBS_ACTION_LANGUAGE])
-        total, done = 0.0, False
+        total, done, indices = 0.0, False, [obs[OBS_PRIMITIVE_INDEX]]
         while not done:
             obs, r, term, trunc, info = env.step(info["oracle_action"])
             total += r
             done = term or trunc
+            indices.append(obs[OBS_PRIMITIVE_INDEX])
+            assert env.observation_space.contains(obs)
         assert info["is_success"] and total == pytest.approx(1.5)
+        # the primitives of the step already executed: 0 at the reset, the skill's length at its end
+        assert indices == list(range(parse_step(info["action_language"]).length + 1))
         # A bad policy gets neither the success reward nor the full auxiliary reward.
         obs, info = env.reset(seed=2)
         total, done = 0.0, False

@@ -53,10 +53,11 @@ class ScriptedMotor(torch.nn.Module):
         super().__init__()
         self.ctx, self.k, self.episode = None, 0, None
 
-    def act(self, depth, steps, tactile):
+    def act(self, depth, steps, tactile, primitive_index=None):
         ep = LIVE["episode"]
         if ep is not self.episode or self.ctx is None or self.k >= self.ctx.step.length:
             self.episode, self.ctx, self.k = ep, start_skill(ep.world, steps[0]), 0
+        assert list(primitive_index) == [self.k]  # the loop's index of the primitive within its step
         action = oracle_action(ep.world, self.ctx, self.k)
         self.k += 1
         return action[None]

@@ -66,10 +66,11 @@ class SequencePlanner(torch.nn.Module):
 class FixedMotor(torch.nn.Module):
     def __init__(self):
         super().__init__()
-        self.steps = []
+        self.steps, self.primitive_indices = [], []
 
-    def act(self, depth, steps, tactile):
+    def act(self, depth, steps, tactile, primitive_index=None):
         self.steps += steps
+        self.primitive_indices += list(primitive_index)
         return np.array([[3, 4, 1, 0, 1]])
 
 
@@ -87,6 +88,7 @@ def test_bundle_runs_each_step_for_its_primitives_replans_and_sends_done(bundle_
     # "Grasp the can" takes 2 primitives of the motor policy, then the planner is asked again.
     assert actions[0].tolist() == actions[1].tolist() == [3, 4, 1, 0, 1]
     assert policy._fine.steps == ["Grasp the can", "Grasp the can"]
+    assert policy._fine.primitive_indices == [0, 1]  # each primitive's index within its step
     # A malformed step is not acted on: one wait at the travel height, then a new question.
     assert actions[2][2] == TRAVEL_Z_INDEX and policy._fine.steps == ["Grasp the can"] * 2
     # "Done" becomes DONE_ACTION (the env then judges the task), and the planner is not asked again.

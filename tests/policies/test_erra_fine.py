@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from erra_hub.core.actions import ACTION_NVEC, action_to_pose
-from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, STATE_KEY
+from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, PRIMITIVE_INDEX_KEY, STATE_KEY
 from erra_hub.core.language import DONE, all_steps
 from erra_hub.policies.erra_fine.configuration_erra_fine import UNK_TOKEN, ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
@@ -90,6 +90,7 @@ def test_defaults():
         {"num_fc_layers": 0},
         {"scheduler": "linear"},
         {"scheduler_warmup_steps": -1},
+        {"primitive_index_slots": 0},
     ],
 )
 def test_config_rejects_bad_values(kwargs):
@@ -185,6 +186,82 @@ def test_use_tactile_false_ignores_tactile():
     )
     torch.testing.assert_close(logits0.logits, logits1.logits, atol=0, rtol=0)
     policy.act(depth, texts, np.zeros(2))
+
+
+@pytest.mark.parametrize("encoder", ["image", "heightmap"])
+def test_the_primitive_index_tells_apart_primitives_that_look_alike(encoder):
+    """One depth image, one step, one tactile bit, and a different label at each primitive (the cut whose first
+    primitive withdraws the knife): BC with ``use_primitive_index`` learns all three; without it every primitive
+    gets the same decision."""
+    depth = torch.from_numpy(np.repeat(table_depth(1), 3, 0))[:, None]  # one image, three times
+    labels = torch.tensor([[3, 5, 7, 0, 1], [10, 16, 2, 4, 1], [20, 28, 7, 0, 1]]).float()
+    batch = {
+        DEPTH_KEY: depth,
+        STATE_KEY: torch.ones(3, 1),
+        ACTION_LANGUAGE_KEY: ["Cut the banana"] * 3,
+        PRIMITIVE_INDEX_KEY: torch.tensor([[0], [1], [2]]),
+        "action": labels,
+    }
+    decided = {}
+    for use in (True, False):
+        policy = make_policy(encoder=encoder, use_primitive_index=use).train()
+        opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
+        for _ in range(150):
+            loss, _ = policy.forward(batch)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        decided[use] = policy.eval().act(
+            depth[:, 0], batch[ACTION_LANGUAGE_KEY], np.ones(3), primitive_index=[0, 1, 2]
+        )
+    np.testing.assert_array_equal(decided[True], labels.long().numpy())
+    assert (decided[False] == decided[False][0]).all()
+
+
+def test_without_the_option_the_primitive_index_is_ignored_and_the_network_is_the_papers():
+    plain, told = make_policy(seed=3), make_policy(seed=3, use_primitive_index=True)
+    assert plain.model.g_mlp[0].in_features == plain.config.language_dim + 1  # g_t = (L_e, T)
+    assert (
+        told.model.g_mlp[0].in_features == plain.config.language_dim + 1 + told.config.primitive_index_slots
+    )
+    depth, texts = table_depth(2), ["Cut the banana", "Open the drawer"]
+    np.testing.assert_array_equal(
+        plain.act(depth, texts, np.ones(2)), plain.act(depth, texts, np.ones(2), primitive_index=[99, -1])
+    )
+    assert PRIMITIVE_INDEX_KEY not in plain.config.input_features
+    assert told.config.input_features[PRIMITIVE_INDEX_KEY].shape == (1,)
+
+
+@pytest.mark.parametrize(
+    ("primitive_index", "match"),
+    [
+        (None, "reads the primitive index"),
+        ([0], "1 primitive indices for a batch of 2"),
+        ([0, 3], r"must be in \[0, 3\)"),
+        ([0, -1], r"must be in \[0, 3\)"),
+        ([0.0, 0.5], "whole numbers"),
+    ],
+)
+def test_a_bad_primitive_index_is_refused(primitive_index, match):
+    policy = make_policy(use_primitive_index=True)
+    with pytest.raises(ValueError, match=match):
+        policy.act(table_depth(2), ["Cut the banana"] * 2, np.zeros(2), primitive_index=primitive_index)
+
+
+def test_use_primitive_index_needs_the_feature_in_the_dataset():
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    features = {
+        DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, 240, 320)),
+        STATE_KEY: PolicyFeature(FeatureType.STATE, (1,)),
+    }
+    cfg = ErraFineConfig(device="cpu", use_primitive_index=True, input_features=dict(features))
+    with pytest.raises(ValueError, match="needs the input 'observation.primitive_index'"):
+        ErraFinePolicy(cfg)
+    with_index = features | {PRIMITIVE_INDEX_KEY: PolicyFeature(FeatureType.STATE, (1,))}
+    off = ErraFineConfig(device="cpu", input_features=dict(with_index))
+    ErraFinePolicy(off)
+    assert PRIMITIVE_INDEX_KEY not in off.input_features  # dropped: the policy does not read it
 
 
 # ------------------------------------------------------------------------------------------------
@@ -322,6 +399,7 @@ ROLLOUT_FEATURES = {
     },
     "observation.state": {"dtype": "float32", "shape": (1,), "names": ["tactile"]},
     "observation.action_language": {"dtype": "string", "shape": (1,), "names": None},
+    "observation.primitive_index": {"dtype": "int64", "shape": (1,), "names": None},
     "action": {"dtype": "float32", "shape": (5,), "names": ["x", "y", "z", "yaw", "close"]},
     "target_pose": {"dtype": "float32", "shape": (4,), "names": ["x_m", "y_m", "z_m", "yaw_rad"]},
     "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
@@ -344,7 +422,7 @@ def make_rollouts_dataset(root: Path, n_episodes: int):
     try:
         for ep in range(n_episodes):
             obs, _ = env.reset(seed=ep)
-            done = False
+            done, k = False, 0
             while not done:
                 action = env.oracle_action()
                 nxt, reward, term, trunc, info = env.step(action)
@@ -354,6 +432,7 @@ def make_rollouts_dataset(root: Path, n_episodes: int):
                         "observation.images.depth": obs["depth"][..., None],
                         "observation.state": obs["tactile"],
                         "observation.action_language": obs["action_language"],
+                        "observation.primitive_index": np.array([k], np.int64),
                         "action": action.astype(np.float32),
                         "target_pose": action_to_pose(action).as_array(),
                         "next.reward": np.array([reward], np.float32),
@@ -364,15 +443,18 @@ def make_rollouts_dataset(root: Path, n_episodes: int):
                         "task": obs["action_language"],
                     }
                 )
-                obs = nxt
+                obs, k = nxt, k + 1
             ds.save_episode()
     finally:
         ds.finalize()
     return ds
 
 
-def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch):
-    """``lerobot-train --policy.type=erra_fine`` on a rollouts-like dataset writes a loadable checkpoint."""
+@pytest.mark.parametrize("use_primitive_index", [False, True])
+def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch, use_primitive_index):
+    """``lerobot-train --policy.type=erra_fine`` on a rollouts-like dataset writes a loadable checkpoint; with
+    ``use_primitive_index`` the rollouts' ``observation.primitive_index`` reaches the policy through LeRobot's
+    processors (in training and at inference)."""
     from lerobot.configs import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
     from lerobot.scripts import lerobot_train
@@ -396,6 +478,7 @@ def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch):
         "--log_freq=1",
         "--num_workers=0",
         f"--output_dir={out}",
+        f"--policy.use_primitive_index={str(use_primitive_index).lower()}",
     ]
     monkeypatch.setattr(sys, "argv", argv)
     lerobot_train.main()
@@ -412,7 +495,9 @@ def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch):
         DEPTH_KEY: item[DEPTH_KEY][0],
         STATE_KEY: item[STATE_KEY][0],
         ACTION_LANGUAGE_KEY: item[ACTION_LANGUAGE_KEY][0],
+        PRIMITIVE_INDEX_KEY: torch.tensor([1]),
     }
     action = post(policy.select_action(pre(raw)))
     assert action.shape == (1, 5)
     assert ((action >= 0) & (action < torch.tensor(ACTION_NVEC))).all()
+    assert (PRIMITIVE_INDEX_KEY in cfg.input_features) == use_primitive_index

@@ -87,7 +87,12 @@ class ErraPolicy(PreTrainedPolicy):
         actions = np.zeros((b, 5), np.int64)
         act_idx = [i for i in range(b) if self._steps[i] != DONE and is_step(self._steps[i])]
         if act_idx:
-            out = self._fine.act(depth[act_idx], [self._steps[i] for i in act_idx], tactile[act_idx])
+            out = self._fine.act(
+                depth[act_idx],
+                [self._steps[i] for i in act_idx],
+                tactile[act_idx],
+                primitive_index=[self._k[i] for i in act_idx],
+            )
             for row, i in zip(out, act_idx, strict=True):
                 actions[i] = row
                 self._k[i] += 1

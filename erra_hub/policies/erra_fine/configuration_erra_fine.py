@@ -11,7 +11,14 @@ from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from erra_hub.core.actions import ACTION_NVEC
-from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_HEIGHT, DEPTH_KEY, DEPTH_WIDTH
+from erra_hub.core.constants import (
+    ACTION_LANGUAGE_KEY,
+    DEPTH_HEIGHT,
+    DEPTH_KEY,
+    DEPTH_WIDTH,
+    PRIMITIVE_INDEX_KEY,
+)
+from erra_hub.core.language import MAX_SKILL_LENGTH
 from erra_hub.policies.checks import DEPTH_UNITS
 from erra_hub.policies.heightmap import check_ceiling
 
@@ -60,6 +67,13 @@ class ErraFineConfig(PreTrainedConfig):
     # --dataset.depth_output_unit (default mm): keep the two equal. ``act`` and PPO always take metres.
     depth_unit: str = "mm"
     use_tactile: bool = True  # False: the "w/o touch" ablation (the tactile input is zeroed)
+    # Beyond the paper: the index of the primitive within its step (``observation.primitive_index`` of the
+    # rollouts, ``primitive_index`` of ErraSkill-v0), one-hot over ``primitive_index_slots``, joins the tactile
+    # bit in g_t. A step's primitives share its text and often its tactile bit and view (the cut whose knife is
+    # withdrawn first looks alike before and after the withdraw), so without it the policy infers from depth
+    # alone where in the step it is. False: the paper's g_t = (L_e, T), every checkpoint before this option.
+    use_primitive_index: bool = False
+    primitive_index_slots: int = MAX_SKILL_LENGTH  # indices 0 .. slots - 1 (the longest skill's primitives)
 
     # Action-language text encoder (L_e): word embedding + learned positions, masked mean-pool, MLP
     vocab: list[str] = field(default_factory=grammar_vocab)
@@ -214,6 +228,8 @@ class ErraFineConfig(PreTrainedConfig):
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.primitive_index_slots < 1:
+            raise ValueError(f"primitive_index_slots must be >= 1, got {self.primitive_index_slots}")
         if self.num_fc_layers < 1:
             raise ValueError(f"num_fc_layers must be >= 1, got {self.num_fc_layers}")
         if self.scheduler not in SCHEDULERS:
@@ -221,18 +237,37 @@ class ErraFineConfig(PreTrainedConfig):
         if self.scheduler_warmup_steps < 0:
             raise ValueError(f"scheduler_warmup_steps must be >= 0, got {self.scheduler_warmup_steps}")
 
+    @property
+    def state_dim(self) -> int:
+        """Width of the non-language part of g_t: the tactile bit, then the one-hot primitive index if used."""
+        return 1 + (self.primitive_index_slots if self.use_primitive_index else 0)
+
     # LeRobot hooks
     def validate_features(self) -> None:
         """Fills the default features when built without a dataset (PPO) and checks them.
 
         The action-language string feature is removed from ``input_features``: it is tokenised by
-        the policy itself, and the normaliser would fail on ``list[str]``.
+        the policy itself, and the normaliser would fail on ``list[str]``. So is the primitive index
+        when ``use_primitive_index`` is off (the policy does not read it).
         """
         if not self.input_features:
             self.input_features = {
                 DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, *self.input_depth_shape)),
                 OBS_STATE: PolicyFeature(FeatureType.STATE, (1,)),
             }
+            if self.use_primitive_index:
+                self.input_features[PRIMITIVE_INDEX_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+        if not self.use_primitive_index:
+            self.input_features.pop(PRIMITIVE_INDEX_KEY, None)
+        elif PRIMITIVE_INDEX_KEY not in self.input_features:
+            raise ValueError(
+                f"use_primitive_index needs the input {PRIMITIVE_INDEX_KEY!r} (rollouts recorded since it was "
+                f"added); got {list(self.input_features)}"
+            )
+        elif tuple(self.input_features[PRIMITIVE_INDEX_KEY].shape) != (1,):
+            raise ValueError(
+                f"{PRIMITIVE_INDEX_KEY} must have shape (1,), got {tuple(self.input_features[PRIMITIVE_INDEX_KEY].shape)}"
+            )
         if not self.output_features:
             self.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (len(self.action_nvec),))}
         self.input_features.pop(ACTION_LANGUAGE_KEY, None)

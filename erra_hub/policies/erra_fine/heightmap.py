@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from erra_hub.core.actions import X_BINS, Y_BINS
+from erra_hub.policies.erra_fine.state import gated_state
 from erra_hub.policies.heightmap import (
     HeightmapProjector,
 )
@@ -96,7 +97,8 @@ class _ValueHead(nn.Module):
 
 
 class ErraFineHeightmapNetwork(nn.Module):
-    """Same interface as ``ErraFineNetwork``: ``forward(depth_m, token_ids, tactile) -> ErraFineOutput``."""
+    """Same interface as ``ErraFineNetwork``: ``forward(depth_m, token_ids, state) -> ErraFineOutput`` (``state``:
+    the tactile bit, then the one-hot primitive index with ``use_primitive_index``)."""
 
     def __init__(self, config):
         super().__init__()
@@ -109,7 +111,9 @@ class ErraFineHeightmapNetwork(nn.Module):
         self.text_encoder = ActionLanguageEncoder(
             len(config.vocab), config.max_language_tokens, config.word_embedding_dim, config.language_dim
         )
-        self.g_mlp = nn.Sequential(nn.Linear(config.language_dim + 1, config.g_hidden_dim), nn.ReLU())
+        self.g_mlp = nn.Sequential(
+            nn.Linear(config.language_dim + config.state_dim, config.g_hidden_dim), nn.ReLU()
+        )
         self.conv1 = nn.Sequential(
             nn.Conv2d(2 + (2 if config.heightmap_above_layer else 1), ch, 3, padding=1),
             nn.ReLU(),
@@ -152,7 +156,7 @@ class ErraFineHeightmapNetwork(nn.Module):
         self,
         depth_m: Tensor,
         token_ids: Tensor,
-        tactile: Tensor,
+        state: Tensor,
         shift_bins: Tensor | None = None,
         mirror: Tensor | None = None,
     ) -> Tensor:
@@ -166,9 +170,7 @@ class ErraFineHeightmapNetwork(nn.Module):
             hm = shift_heightmap(hm, shift_bins * self.project.cells_per_bin)
         if mirror is not None:
             hm = mirror_heightmap(hm, mirror)
-        if not self.config.use_tactile:
-            tactile = torch.zeros_like(tactile)
-        g = self.g_mlp(torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1))
+        g = self.g_mlp(torch.cat([self.text_encoder(token_ids), gated_state(state, self.config)], dim=1))
         x = torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1)
         # Channels-last: oneDNN's 16-channel convolutions (forward and backward) run 1.2-1.4x faster on CPU in
         # that layout (`benchmarks/bench_train_step.py --policy fine`); the layout changes, not the values.
@@ -183,11 +185,11 @@ class ErraFineHeightmapNetwork(nn.Module):
         pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
         return torch.cat([xy.flatten(1), self.trunk(torch.cat([pooled, g], dim=1))], dim=1)
 
-    def forward(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor, **augment: Tensor):
+    def forward(self, depth_m: Tensor, token_ids: Tensor, state: Tensor, **augment: Tensor):
         """``encode`` (``augment``: its BC augmentations) and the heads on its output."""
         from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
 
-        latent = self.encode(depth_m, token_ids, tactile, **augment)
+        latent = self.encode(depth_m, token_ids, state, **augment)
         return ErraFineOutput(
             logits=self.action_head(latent),
             value=self.value_head(latent),

@@ -19,9 +19,10 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
 from erra_hub.core.actions import ACTION_NAMES
-from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY
+from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, PRIMITIVE_INDEX_KEY
 from erra_hub.policies.checks import check_depth_m, check_tactile
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+from erra_hub.policies.erra_fine.state import gated_state, state_vector
 from erra_hub.policies.erra_fine.text_encoder import ActionLanguageEncoder, ActionLanguageTokenizer
 
 
@@ -73,7 +74,9 @@ class ErraFineOutput:
 class ErraFineNetwork(nn.Module):
     """The ERRA fine-resolution network (paper Fig. 2B). No input checks: callers validate.
 
-    ``forward(depth_m (B,1,H,W) metres, token_ids (B,L) int64, tactile (B,1)) -> ErraFineOutput``.
+    ``forward(depth_m (B,1,H,W) metres, token_ids (B,L) int64, state (B, config.state_dim)) -> ErraFineOutput``;
+    ``state`` is the tactile bit, then the one-hot primitive index with ``use_primitive_index``
+    (:func:`state_vector`).
     """
 
     def __init__(self, config: ErraFineConfig):
@@ -98,7 +101,7 @@ class ErraFineNetwork(nn.Module):
             len(config.vocab), config.max_language_tokens, config.word_embedding_dim, config.language_dim
         )
         self.g_mlp = nn.Sequential(
-            nn.Linear(config.language_dim + 1, config.g_hidden_dim),
+            nn.Linear(config.language_dim + config.state_dim, config.g_hidden_dim),
             nn.ReLU(),
             nn.Linear(config.g_hidden_dim, config.g_hidden_dim),
             nn.ReLU(),
@@ -137,19 +140,19 @@ class ErraFineNetwork(nn.Module):
         ref = d.flatten(1).median(dim=1).values.view(-1, 1, 1, 1)
         return ((ref - d) / self.config.depth_scale_m).clamp(-10.0, 10.0)
 
-    def encode(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor) -> Tensor:
+    def encode(self, depth_m: Tensor, token_ids: Tensor, state: Tensor) -> Tensor:
         """Returns the trunk latent (B, hidden_dim) shared by the action and value heads."""
         x = self.normalize_depth(depth_m)
         if self.config.coord_conv:
             x = torch.cat([x, self.coords.expand(x.shape[0], -1, -1, -1)], dim=1)
         depth_latent = self.depth_fc(self.conv(x))
-        if not self.config.use_tactile:
-            tactile = torch.zeros_like(tactile)
-        g = torch.cat([self.text_encoder(token_ids), tactile.float()], dim=1)  # g_t = (L_e, T)
+        g = torch.cat(
+            [self.text_encoder(token_ids), gated_state(state, self.config)], dim=1
+        )  # g_t = (L_e, T[, k])
         return self.fc(torch.cat([depth_latent, self.g_mlp(g)], dim=1))
 
-    def forward(self, depth_m: Tensor, token_ids: Tensor, tactile: Tensor) -> ErraFineOutput:
-        latent = self.encode(depth_m, token_ids, tactile)
+    def forward(self, depth_m: Tensor, token_ids: Tensor, state: Tensor) -> ErraFineOutput:
+        latent = self.encode(depth_m, token_ids, state)
         return ErraFineOutput(logits=self.action_head(latent), value=self.value_head(latent))
 
     def split_logits(self, logits: Tensor) -> tuple[Tensor, ...]:
@@ -201,7 +204,8 @@ class ErraFinePolicy(PreTrainedPolicy):
             tactile = torch.zeros(depth.shape[0], 1)
         else:
             raise ValueError(f"batch needs {OBS_STATE!r} (B, 1) tactile bit (use_tactile=True)")
-        return depth.to(device), self.tokenizer(texts).to(device), tactile.to(device)
+        state = state_vector(tactile, batch.get(PRIMITIVE_INDEX_KEY), self.config)
+        return depth.to(device), self.tokenizer(texts).to(device), state.to(device)
 
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
         """BC loss: mean over coordinates of the cross-entropy on the oracle's bins ``batch["action"]``.
@@ -210,7 +214,7 @@ class ErraFinePolicy(PreTrainedPolicy):
         (yaw: over the circular bin distance): bins are ordinal, and smoothing lets nearby positions
         share gradient instead of every bin being learnt from its own few examples.
         """
-        depth, ids, tactile = self._batch_inputs(batch)
+        depth, ids, state = self._batch_inputs(batch)
         target = batch[ACTION]
         if target.ndim == 3:  # (B, 1, 5) when an action horizon of 1 is requested
             target = target[:, 0]
@@ -220,7 +224,7 @@ class ErraFinePolicy(PreTrainedPolicy):
             augment["shift_bins"], target = self._random_shift(target)
         if self.training and self.config.augment_mirror:
             augment["mirror"], target = self._random_mirror(target)
-        out = self.model(depth, ids, tactile, **augment)
+        out = self.model(depth, ids, state, **augment)
         logits = self.model.split_logits(out.logits)
         losses = [
             F.cross_entropy(lg, self._soft_target(i, target[:, i], lg.shape[1]))
@@ -311,8 +315,8 @@ class ErraFinePolicy(PreTrainedPolicy):
             raise ValueError(f"action bins out of range [0, nvec) with nvec={self.config.action_nvec}")
         return action.long()
 
-    def _decide(self, depth: Tensor, ids: Tensor, tactile: Tensor, deterministic: bool) -> Tensor:
-        out = self.model(depth, ids, tactile)
+    def _decide(self, depth: Tensor, ids: Tensor, state: Tensor, deterministic: bool) -> Tensor:
+        out = self.model(depth, ids, state)
         logits, joint = self.model.split_logits(out.logits), self._joint_xy(out)
         if deterministic:
             return self._argmax(logits, joint)
@@ -331,7 +335,14 @@ class ErraFinePolicy(PreTrainedPolicy):
         return self._decide(*self._batch_inputs(batch), deterministic=deterministic).float()
 
     @torch.no_grad()
-    def act(self, depth, action_language: list[str] | str, tactile, deterministic: bool = True) -> np.ndarray:
+    def act(
+        self,
+        depth,
+        action_language: list[str] | str,
+        tactile,
+        deterministic: bool = True,
+        primitive_index=None,
+    ) -> np.ndarray:
         """The agent-loop entry point.
 
         Args:
@@ -340,13 +351,17 @@ class ErraFinePolicy(PreTrainedPolicy):
             tactile: (B,) 0/1.
             deterministic: argmax per coordinate (the joint x/y map's argmax cell with ``joint_xy``) or a
                 sample from the policy.
+            primitive_index: (B,) the index of each primitive within its step (0 for a step's first); needed
+                with ``use_primitive_index``, ignored otherwise, so a caller may always pass it.
 
         Returns:
             (B, 5) int64 bins (x, y, z, yaw, close), valid for ``ErraSkill-v0``'s action space.
 
         Raises:
             ValueError: wrong depth shape, NaN, text not in the action-language grammar, "Done",
-                or mismatched batch sizes.
+                mismatched batch sizes, or (with ``use_primitive_index``) a missing or out-of-range index.
         """
         batch = {DEPTH_KEY: depth, ACTION_LANGUAGE_KEY: action_language, OBS_STATE: tactile}
+        if primitive_index is not None:
+            batch[PRIMITIVE_INDEX_KEY] = primitive_index
         return self._decide(*self._batch_inputs(batch), deterministic=deterministic).cpu().numpy()
