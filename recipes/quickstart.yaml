@@ -28,7 +28,6 @@ train_coarse:
 train_fine:
   bc_args:
     policy.encoder: heightmap
-    policy.use_primitive_index: true  # the step's primitive as an input beside the tactile bit (docs/motor.md)
     policy.optimizer_lr: 0.001
     policy.device: cpu
     policy.push_to_hub: false
