@@ -379,6 +379,7 @@ def test_a_policy_of_the_wrong_type_or_shape_is_refused_before_any_env_starts(tm
         (dict(init=str(coarse), policy={}), "'erra_coarse' policy, not erra_fine"),
         (dict(init=str(small), policy={}), "takes depth \\(120, 160\\)"),
         (dict(policy=TINY | {"action_nvec": [24, 33, 8, 4, 2]}), "action heads"),
+        (dict(policy=TINY | {"use_primitive_index": True}), "PPO does not feed the primitive index"),
     ):
         with pytest.raises(ValueError, match=match):
             FinePPORun(ppo_config(tmp_path / "out", env_id=env, vec_env="subproc", **kw))

@@ -2,7 +2,7 @@
 
 The paper's g_t is (L_e, T). With ``use_primitive_index`` (beyond the paper) the index of the primitive within its
 step follows T as a one-hot vector; both networks (``ErraFineNetwork``, the heightmap one) take the result as their
-``state`` input, BC, inference and PPO alike.
+``state`` input in BC and inference. PPO feeds the tactile bit alone and refuses a policy that reads the index.
 """
 
 from __future__ import annotations
