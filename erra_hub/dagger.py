@@ -47,6 +47,7 @@ from erra_hub.commands import changed_options, cli_flags, console_script, run_lo
 from erra_hub.datasets.relabel import (
     RelabelPart,
     aggregate_training_set,
+    check_rollout_features,
     clean_tmp,
     is_committed,
     read_ledger,
@@ -183,9 +184,7 @@ class DaggerRun:
         self.out = Path(cfg.output_dir)
         # Everything that can be wrong with the inputs is found before any env starts.
         load_fine_config(cfg.init)
-        root = Path(cfg.dataset_root)
-        if not (root / "meta" / "info.json").is_file():
-            raise ValueError(f"--dataset-root {root} is not a LeRobot dataset (no meta/info.json)")
+        check_rollout_features(Path(cfg.dataset_root), cfg.dataset_repo_id)
         self._check_output_dir()
 
     # -- config and resume -------------------------------------------------------------------------

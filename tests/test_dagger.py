@@ -4,6 +4,7 @@ refused before any env starts (tiny policy, one short task, 2 training steps per
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -109,7 +110,13 @@ def test_bad_input_is_refused_before_any_env_starts(tmp_path, monkeypatch, init,
     monkeypatch.setattr(gym, "make", no_env)
     coarse = tmp_path / "coarse"
     ErraCoarseConfig().save_pretrained(coarse)
+    old = tmp_path / "old_rollouts" / "meta"  # recorded before observation.valid_actions was added
+    old.mkdir(parents=True)
+    info = json.loads((Path(rollouts) / "meta" / "info.json").read_text())
+    del info["features"]["observation.valid_actions"]
+    (old / "info.json").write_text(json.dumps(info))
     cases = {
+        "lacks the rollout features \\['observation.valid_actions'\\]": dict(dataset_root=str(old.parent)),
         "'erra_coarse' policy, not erra_fine": dict(init=str(coarse)),
         "takes depth \\(120, 160\\)": dict(init=save_fine(tmp_path / "small", input_depth_shape=[120, 160])),
         "action heads": dict(init=save_fine(tmp_path / "heads", action_nvec=[24, 33, 8, 4, 2])),

@@ -25,6 +25,13 @@ ACTION_LANGUAGE_KEY = "observation.action_language"  # rollouts: the step being 
 # rollouts: (1,) int64, the index of the frame's primitive within its step (0, 1, ...); an observation because the
 # step's primitives share the step's text, and an ``erra_fine`` policy may read it (``use_primitive_index``)
 PRIMITIVE_INDEX_KEY = "observation.primitive_index"
+# rollouts: (MAX_VALID_TARGETS, 5) float32 bins, the scripted skill's action for every object the step may act on
+# (row 0 = ``action``; more rows only at the first primitive of an indefinite grasp, "Grasp an object" or "Grasp a
+# round object", whose every object of its kind on the table will do; -1 rows pad). A training label, like the
+# coarse pairs' next step: under ``observation.`` because LeRobot hands a policy only those keys of a batch; no
+# policy reads it at inference (``erra_fine``'s ``bc_any_valid_target`` trains on it).
+VALID_ACTIONS_KEY = "observation.valid_actions"
+MAX_VALID_TARGETS = 4  # the most objects an indefinite grasp may take: four pieces of trash (scene L4)
 ACTION_KEY = "action"  # rollouts: (5,) float32 bins (x, y, z, yaw, close)
 TARGET_POSE_KEY = "target_pose"  # rollouts: (4,) float32 x_m, y_m, z_m, yaw_rad commanded
 TASK_ID_KEY = "task_id"  # str

@@ -34,6 +34,7 @@ from erra_hub.datasets.features import (
     PRIMITIVE_INDEX_KEY,
     REWARD_KEY,
     SUCCESS_KEY,
+    VALID_ACTIONS_KEY,
 )
 
 TEMPLATE_DIR = Path(__file__).resolve().parents[2] / "dataset_cards"
@@ -51,6 +52,10 @@ FEATURE_DOCS: dict[str, str] = {
     DONE_KEY: "last primitive of the step (end of a fine-MDP episode)",
     SUCCESS_KEY: "the step's skill predicate holds after this primitive",
     PRIMITIVE_INDEX_KEY: "index of the primitive within its step (0, 1, ...); an `erra_fine` input with use_primitive_index",
+    VALID_ACTIONS_KEY: (
+        "label: the scripted bins for every object the primitive may act on, row 0 = `action` (more rows at the first "
+        "primitive of 'Grasp an object' / 'Grasp a round object'), -1 rows pad; `erra_fine`'s bc_any_valid_target"
+    ),
     TASK_ID_KEY: "ERRA task id (17 tasks)",
     FAMILY_KEY: "task family: short, long or hybrid",
     SCENE_KEY: "scene: L1-L4, H1-H3",

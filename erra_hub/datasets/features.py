@@ -26,6 +26,7 @@ from erra_hub.core.constants import (
     DEPTH_UNIT,
     DEPTH_WIDTH,
     FAMILY_KEY,
+    MAX_VALID_TARGETS,
     NEXT_STEP_KEY,
     PLAN_KEY,
     PRIMITIVE_INDEX_KEY,
@@ -35,6 +36,7 @@ from erra_hub.core.constants import (
     STATE_KEY,
     TARGET_POSE_KEY,
     TASK_ID_KEY,
+    VALID_ACTIONS_KEY,
 )
 
 COARSE = "coarse"
@@ -109,6 +111,11 @@ def rollout_features() -> dict[str, dict]:
         DONE_KEY: _scalar("bool"),
         SUCCESS_KEY: _scalar("bool"),
         PRIMITIVE_INDEX_KEY: _scalar("int64"),
+        VALID_ACTIONS_KEY: {
+            "dtype": "float32",
+            "shape": (MAX_VALID_TARGETS, len(ACTION_NAMES)),
+            "names": ["target", "bin"],
+        },
         **_bookkeeping(),
     }
 

@@ -23,12 +23,14 @@ from erra_hub.core.constants import (
     STATE_KEY,
     TARGET_POSE_KEY,
     TASK_ID_KEY,
+    VALID_ACTIONS_KEY,
 )
-from erra_hub.core.language import join_plan
+from erra_hub.core.language import DONE, join_plan
 from erra_hub.core.seeds import split_of_seed
 from erra_hub.datasets.features import (
     DONE_KEY,
     EPISODE_SUCCESS_KEY,
+    MAX_VALID_TARGETS,
     PRIMITIVE_INDEX_KEY,
     REWARD_KEY,
     SUCCESS_KEY,
@@ -37,7 +39,7 @@ from erra_hub.datasets.features import (
 from erra_hub.envs.episode import Episode, Observation
 from erra_hub.envs.oracle import OracleEpisode, run_oracle_episode
 from erra_hub.sim.world import PrimitiveResult, World
-from erra_hub.tasks.skills import SkillContext
+from erra_hub.tasks.skills import SkillContext, start_skill, valid_actions
 
 
 @dataclass
@@ -75,10 +77,21 @@ def base_frame(ep: Episode, depth_m: np.ndarray, tactile: float, split: str) -> 
     }
 
 
-def primitive_fields(text: str, action, k: int, skill_done: bool, skill_success: bool) -> dict:
+def primitive_fields(
+    text: str, action, k: int, skill_done: bool, skill_success: bool, valid: np.ndarray | None = None
+) -> dict:
     """The fields of a rollout frame about its primitive: the step, the action's bins and pose (the label),
-    and the skill's end and success; ``next.reward`` is 1.0 on the last primitive of a skill that succeeded."""
+    and the skill's end and success; ``next.reward`` is 1.0 on the last primitive of a skill that succeeded.
+
+    ``valid``: the scripted action of every object the primitive may act on (``tasks.skills.valid_actions``,
+    row 0 the label); None: the label alone."""
     action = np.asarray(action)
+    if valid is None:
+        valid = np.full((MAX_VALID_TARGETS, action.shape[0]), -1.0)
+        valid[0] = action
+    valid = np.asarray(valid, dtype=np.float32)
+    if not np.array_equal(valid[0], action.astype(np.float32)):
+        raise ValueError(f"valid actions' row 0 {valid[0].tolist()} is not the label {action.tolist()}")
     return {
         ACTION_LANGUAGE_KEY: text,
         ACTION_KEY: action.astype(np.float32),
@@ -87,6 +100,7 @@ def primitive_fields(text: str, action, k: int, skill_done: bool, skill_success:
         DONE_KEY: np.array([skill_done], dtype=bool),
         SUCCESS_KEY: np.array([skill_success], dtype=bool),
         PRIMITIVE_INDEX_KEY: np.array([k], dtype=np.int64),
+        VALID_ACTIONS_KEY: valid,
     }
 
 
@@ -102,6 +116,8 @@ def record_episode(world: World, task_id: str, seed: int) -> RecordedEpisode:
     """
     split = split_of_seed(seed)
     rec = RecordedEpisode(task_id, int(seed), split)
+    # the valid actions of the step's first primitive, from the step's start state (set at each decision)
+    first_valid: list[np.ndarray | None] = [None]
 
     def on_decision(ep: Episode, obs: Observation, next_step: str, plan: list[str]) -> None:
         if not rec.coarse:
@@ -110,6 +126,10 @@ def record_episode(world: World, task_id: str, seed: int) -> RecordedEpisode:
         frame[NEXT_STEP_KEY] = next_step
         frame[PLAN_KEY] = join_plan(plan)
         rec.coarse.append(frame)
+        # the loop starts the step from this very state (start_skill reads the world, changes nothing)
+        first_valid[0] = (
+            None if next_step == DONE else valid_actions(ep.world, start_skill(ep.world, next_step), 0)
+        )
 
     def on_primitive(
         ep: Episode,
@@ -124,7 +144,9 @@ def record_episode(world: World, task_id: str, seed: int) -> RecordedEpisode:
         rec.rollouts.append(
             {
                 **_base_frame(ep, obs, split),
-                **primitive_fields(ctx.step.text, action, k, skill_done, skill_success),
+                **primitive_fields(
+                    ctx.step.text, action, k, skill_done, skill_success, first_valid[0] if k == 0 else None
+                ),
             }
         )
 

@@ -88,12 +88,15 @@ def read_ledger(parts_dir: Path, part: RelabelPart) -> dict:
     return json.loads((Path(parts_dir) / part.name / PART_LEDGER).read_text())
 
 
-def _frame(episode, obs: dict, label: np.ndarray, k: int, done: bool, success: bool) -> dict:
-    """A rollout frame of the state ``obs`` with the expert's ``label`` (the recorder's own fields)."""
+def _frame(
+    episode, obs: dict, label: np.ndarray, k: int, done: bool, success: bool, valid: np.ndarray | None = None
+) -> dict:
+    """A rollout frame of the state ``obs`` with the expert's ``label`` (the recorder's own fields; ``valid``:
+    the expert's action for every object the primitive may act on, row 0 the label)."""
     tactile = float(np.asarray(obs[OBS_TACTILE]).reshape(-1)[0])
     return {
         **base_frame(episode, obs[OBS_DEPTH], tactile, "train"),
-        **primitive_fields(str(obs[OBS_ACTION_LANGUAGE]), label, k, done, success),
+        **primitive_fields(str(obs[OBS_ACTION_LANGUAGE]), label, k, done, success, valid),
     }
 
 
@@ -103,6 +106,7 @@ def play_skill_episode(env, actor: Actor, obs: dict, info: dict, rng: np.random.
     frames, prims, done, k = [], [], False, 0
     while not done:
         label = validate_action(info["oracle_action"])
+        valid = info["valid_actions"]
         policy = validate_action(actor(obs))
         expert = bool(expert_mix > 0 and rng.random() < expert_mix)
         executed = label if expert else policy
@@ -111,7 +115,7 @@ def play_skill_episode(env, actor: Actor, obs: dict, info: dict, rng: np.random.
         success = bool(next_info["is_success"])
         # next.reward as in the oracle rollouts (the env's shaped reward, which scores the executed action
         # against the label, stays in the ledger)
-        frames.append(_frame(episode, obs, label, k, done, success))
+        frames.append(_frame(episode, obs, label, k, done, success, valid))
         prims.append(
             {
                 "policy": policy.tolist(),
@@ -220,6 +224,21 @@ def clean_tmp(parts_dir: Path) -> int:
     return n
 
 
+def check_rollout_features(src: Path, repo_id: str) -> None:
+    """Raises ValueError unless ``src`` is a LeRobot dataset with every feature of the rollouts (a dataset
+    recorded before a feature was added lacks it: regenerate it)."""
+    info_path = Path(src) / "meta" / "info.json"
+    if not info_path.is_file():
+        raise ValueError(f"{src} is not a LeRobot dataset (no meta/info.json)")
+    have = json.loads(info_path.read_text())["features"]
+    missing = sorted(k for k in rollout_features() if k not in have)
+    if missing:
+        raise ValueError(
+            f"{src} ({repo_id}) lacks the rollout features {missing}: not an erra-rollouts dataset of this "
+            "version (regenerate it with erra-generate --dataset rollouts)"
+        )
+
+
 def aggregate_training_set(sources: list[tuple[str, Path]], repo_id: str, root: Path) -> dict:
     """``aggregate_datasets`` of ``(repo_id, root)`` sources into a new dataset at ``root``, atomically.
 
@@ -235,17 +254,8 @@ def aggregate_training_set(sources: list[tuple[str, Path]], repo_id: str, root: 
     root = Path(root)
     if not sources:
         raise ValueError("nothing to aggregate")
-    want = json.loads(json.dumps(rollout_features()))  # tuples -> lists, as stored in info.json
     for rid, src in sources:
-        info_path = Path(src) / "meta" / "info.json"
-        if not info_path.is_file():
-            raise ValueError(f"{src} is not a LeRobot dataset (no meta/info.json)")
-        have = json.loads(info_path.read_text())["features"]
-        missing = sorted(k for k in want if k not in have)
-        if missing:
-            raise ValueError(
-                f"{src} ({rid}) lacks the rollout features {missing}: not an erra-rollouts dataset"
-            )
+        check_rollout_features(src, rid)
     if not (root / "meta" / "info.json").is_file():
         tmp = root.with_name(root.name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)

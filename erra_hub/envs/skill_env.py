@@ -11,7 +11,14 @@ from erra_hub.core.language import DONE, MAX_SKILL_LENGTH
 from erra_hub.envs.episode import Episode
 from erra_hub.envs.task_env import ErraEnvBase, erra_observation_space
 from erra_hub.tasks import resolve_task_ids
-from erra_hub.tasks.skills import SkillContext, oracle_action, run_skill, skill_succeeded, start_skill
+from erra_hub.tasks.skills import (
+    SkillContext,
+    oracle_action,
+    run_skill,
+    skill_succeeded,
+    start_skill,
+    valid_actions,
+)
 
 AUX_SCALE_M = 0.25  # the auxiliary reward falls linearly to 0 at this distance from the oracle's target
 AUX_WEIGHT = 0.5
@@ -45,7 +52,9 @@ class ErraSkillEnv(ErraEnvBase):
     ## Episode Termination
     After the skill's fixed number of primitives (``SKILL_LENGTH``), or when the physics breaks.
 
-    ``info["oracle_action"]`` holds the scripted skill's bins for the next primitive (for imitation).
+    ``info["oracle_action"]`` holds the scripted skill's bins for the next primitive (for imitation), and
+    ``info["valid_actions"]`` (``MAX_VALID_TARGETS`` x 5, -1 rows pad) the same for every object it may act on:
+    row 0 is ``oracle_action``, more rows only at the first primitive of an indefinite grasp.
 
     Args:
         tasks: the tasks whose steps are drawn ("all", a family, or a list).
@@ -95,6 +104,8 @@ class ErraSkillEnv(ErraEnvBase):
             "is_success": success,
             "primitive": self.k,
             "oracle_action": None if nxt is None else nxt.copy(),
+            # the scripted action of every object the next primitive may act on (row 0: oracle_action)
+            "valid_actions": None if nxt is None else valid_actions(self.world, self.ctx, self.k, nxt),
             "failure_reason": self.episode.failure,
             "continued": self._continued,
         }

@@ -8,11 +8,12 @@ bins. Targets are read from the simulator state (privileged information a learne
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from erra_hub.core.actions import TRAVEL_Z_INDEX, YAW_STEP_RAD, Z_LEVELS, pose_to_action
+from erra_hub.core.actions import ACTION_NVEC, TRAVEL_Z_INDEX, YAW_STEP_RAD, Z_LEVELS, pose_to_action
+from erra_hub.core.constants import MAX_VALID_TARGETS
 from erra_hub.core.language import CUTTABLES, ROUND_CLASSES, Skill, Step, parse_step
 from erra_hub.core.language import KNIFE as KNIFE_NAME
 from erra_hub.sim.objects import CUTTABLE, HALF, HANDLE, KNIFE, ROUND, TRASH
@@ -271,6 +272,27 @@ def oracle_action(world: World, ctx: SkillContext, k: int) -> np.ndarray | None:
     if ctx.step.skill == Skill.DONE:
         return None
     return SKILL_ACTIONS[ctx.step.skill](world, ctx, k)
+
+
+def valid_actions(world: World, ctx: SkillContext, k: int, first: np.ndarray | None = None) -> np.ndarray:
+    """(MAX_VALID_TARGETS, 5) bins: the scripted action of every object primitive ``k`` may act on, from the
+    current state. Row 0 is :func:`oracle_action`'s (for ``ctx.target``); at the first primitive of an
+    indefinite grasp the rows after it are the same grasp of each alternative still on the table (any of them
+    succeeds the skill); -1 rows pad (all rows for "Done"). ``first``: row 0 when the caller has it already."""
+    out = np.full((MAX_VALID_TARGETS, len(ACTION_NVEC)), -1, dtype=np.int64)
+    first = oracle_action(world, ctx, k) if first is None else first
+    if first is None:
+        return out
+    out[0] = first
+    if k == 0 and ctx.step.skill in _INDEFINITE_ROLE and ctx.target is not None:
+        others = [a for a in ctx.alternatives if a != ctx.target and world.on_table(a)]
+        if 1 + len(others) > MAX_VALID_TARGETS:
+            raise ValueError(
+                f"{ctx.step.text!r} may take {1 + len(others)} objects, more than MAX_VALID_TARGETS = {MAX_VALID_TARGETS}"
+            )
+        for i, key in enumerate(others, start=1):
+            out[i] = oracle_action(world, replace(ctx, target=key), 0)
+    return out
 
 
 def _free_spot(world: World, fx) -> np.ndarray:

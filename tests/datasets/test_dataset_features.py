@@ -93,3 +93,29 @@ def test_spec_round_trip_and_differences(tmp_path):
     assert lay.dataset_root("rollouts") == tmp_path / "erra-rollouts"
     single = Layout(tmp_path, spec(kinds=("coarse",), repo_ids=("me/pairs",)))
     assert single.dataset_root("coarse") == tmp_path and single.owned_paths() == [tmp_path]
+
+
+def test_the_recorder_keeps_a_grasp_of_every_round_object_at_the_first_primitive():
+    """A recorded "Grasp a round object" frame holds, beside its label, the scripted grasp of every other round
+    object on the table when the step started (``valid_actions``); its lift holds the label alone."""
+    from erra_hub.core.constants import ACTION_KEY, PRIMITIVE_INDEX_KEY, VALID_ACTIONS_KEY
+    from erra_hub.datasets.recorder import record_episode
+    from erra_hub.envs.episode import Episode
+    from erra_hub.sim.world import World
+
+    world = World()
+    try:
+        seed = next(s for s in range(0, 60, 2) if len(Episode(world, "grasp_round", s).task.spec.rounds) >= 2)
+        n_round = len(Episode(world, "grasp_round", seed).task.spec.rounds)
+        rec = record_episode(world, "grasp_round", seed)
+    finally:
+        world.close()
+    assert rec.success
+    first, lift = rec.rollouts[0], rec.rollouts[1]
+    assert first[PRIMITIVE_INDEX_KEY][0] == 0 and lift[PRIMITIVE_INDEX_KEY][0] == 1
+    valid = first[VALID_ACTIONS_KEY]
+    np.testing.assert_array_equal(valid[0], first[ACTION_KEY])
+    assert (valid[:n_round] >= 0).all() and (valid[n_round:] == -1).all()
+    assert len({tuple(r[:2]) for r in valid[:n_round]}) == n_round
+    np.testing.assert_array_equal(lift[VALID_ACTIONS_KEY][0], lift[ACTION_KEY])
+    assert (lift[VALID_ACTIONS_KEY][1:] == -1).all()

@@ -21,11 +21,13 @@ from erra_hub.core.constants import (
     STATE_KEY,
     TARGET_POSE_KEY,
     TASK_ID_KEY,
+    VALID_ACTIONS_KEY,
 )
 from erra_hub.core.language import DONE, split_plan
 from erra_hub.datasets.features import (
     DONE_KEY,
     EPISODE_SUCCESS_KEY,
+    MAX_VALID_TARGETS,
     PRIMITIVE_INDEX_KEY,
     REWARD_KEY,
     SUCCESS_KEY,
@@ -137,6 +139,9 @@ def test_rollout_frames_are_consistent(both_root):
     steps, episodes = column(ds, ACTION_LANGUAGE_KEY), column(ds, "episode_index")
     for a, pose in zip(actions, poses, strict=True):
         np.testing.assert_array_equal(action_to_pose(a.astype(np.int64)).as_array(), pose)
+    valid = np.array(column(ds, VALID_ACTIONS_KEY))  # no indefinite grasp in these tasks: the label alone
+    np.testing.assert_array_equal(valid[:, 0], actions)
+    assert valid.shape[1:] == (MAX_VALID_TARGETS, 5) and (valid[:, 1:] == -1).all()
     np.testing.assert_array_equal(reward, success.astype(np.float32))
     assert not np.any(success & ~done)  # success is judged at the end of a step
     assert all(column(ds, EPISODE_SUCCESS_KEY))  # only successful episodes by default

@@ -93,6 +93,8 @@ def test_skill_env_episode_and_rewards():
         assert is_step(obs[OBS_ACTION_LANGUAGE])
         total, done, indices = 0.0, False, [obs[OBS_PRIMITIVE_INDEX]]
         while not done:
+            np.testing.assert_array_equal(info["valid_actions"][0], info["oracle_action"])  # a definite step
+            assert (info["valid_actions"][1:] == -1).all()
             obs, r, term, trunc, info = env.step(info["oracle_action"])
             total += r
             done = term or trunc

@@ -11,7 +11,13 @@ import pytest
 import torch
 
 from erra_hub.core.actions import ACTION_NVEC, action_to_pose
-from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, PRIMITIVE_INDEX_KEY, STATE_KEY
+from erra_hub.core.constants import (
+    ACTION_LANGUAGE_KEY,
+    DEPTH_KEY,
+    PRIMITIVE_INDEX_KEY,
+    STATE_KEY,
+    VALID_ACTIONS_KEY,
+)
 from erra_hub.core.language import DONE, all_steps
 from erra_hub.policies.erra_fine.configuration_erra_fine import UNK_TOKEN, ErraFineConfig
 from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
@@ -218,6 +224,75 @@ def test_the_primitive_index_tells_apart_primitives_that_look_alike(encoder):
     assert (decided[False] == decided[False][0]).all()
 
 
+def test_the_any_valid_xy_loss_counts_each_valid_cell_once_and_ignores_padding():
+    from erra_hub.policies.erra_fine.modeling_erra_fine import any_valid_xy_loss
+
+    nx, ny = ACTION_NVEC[:2]
+    torch.manual_seed(0)
+    joint = torch.randn(2, nx * ny)
+    a, b, pad = [3, 5, 1, 0, 1], [20, 28, 4, 2, 1], [-1] * 5
+    valid = torch.tensor([[a, b, b, pad], [a, pad, pad, pad]])
+    p = torch.softmax(joint, 1)
+    cell = lambda r: r[0] * ny + r[1]  # noqa: E731
+    expected = -(torch.log(p[0, cell(a)] + p[0, cell(b)]) + torch.log(p[1, cell(a)])) / 2
+    torch.testing.assert_close(any_valid_xy_loss(joint, valid, ny), expected)
+
+
+def test_bc_any_valid_target_learns_one_whole_valid_action_where_the_labels_disagree():
+    """One image, one step, and two objects that both do: the label takes one of them or the other at random
+    (as the scripted closest-first choice looks to a network that cannot see it). With the label alone x/y cannot
+    get below log 2; with ``bc_any_valid_target`` it fits, and the decided action is one valid row as a whole."""
+    a, b = [3, 5, 1, 0, 1], [20, 28, 4, 2, 1]
+    labels = torch.tensor([a, b, a, b]).float()
+    valid = torch.tensor([[a, b, [-1] * 5, [-1] * 5], [b, a, [-1] * 5, [-1] * 5]] * 2).float()
+    depth = torch.from_numpy(np.repeat(table_depth(1), 4, 0))[:, None]
+    batch = {
+        DEPTH_KEY: depth,
+        STATE_KEY: torch.zeros(4, 1),
+        ACTION_LANGUAGE_KEY: ["Grasp a round object"] * 4,
+        VALID_ACTIONS_KEY: valid,
+        "action": labels,
+    }
+    info, decided = {}, {}
+    for any_valid in (True, False):
+        policy = make_policy(encoder="heightmap", bc_any_valid_target=any_valid).train()
+        opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
+        for _ in range(150):
+            loss, info[any_valid] = policy.forward(batch)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        decided[any_valid] = (
+            policy.eval().act(depth[:1, 0], ["Grasp a round object"], np.zeros(1))[0].tolist()
+        )
+    assert info[False]["loss_x"] > 0.6  # about log 2: the label alone cannot be fitted
+    assert info[True]["loss_x"] < 0.1
+    assert decided[True] in (a, b)
+
+
+def test_bc_any_valid_target_refuses_a_batch_without_or_with_bad_valid_actions():
+    policy = make_policy(encoder="heightmap", bc_any_valid_target=True).train()
+    batch = {
+        DEPTH_KEY: torch.from_numpy(table_depth(1))[:, None],
+        STATE_KEY: torch.zeros(1, 1),
+        ACTION_LANGUAGE_KEY: ["Grasp an object"],
+        "action": torch.tensor([[3, 5, 1, 0, 1]]).float(),
+    }
+    with pytest.raises(ValueError, match="needs 'observation.valid_actions'"):
+        policy.forward(batch)
+    for rows, match in (
+        ([[4, 5, 1, 0, 1], [-1] * 5], "first row must be the label"),
+        ([[3, 5, 1, 0, 1], [2, -1, 1, 0, 1]], "either whole bins or all -1"),
+        ([[3, 5, 1, 0, 1], [2, 99, 1, 0, 1]], "bins"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            policy.forward(batch | {VALID_ACTIONS_KEY: torch.tensor([rows]).float()})
+    with pytest.raises(ValueError, match="bc_any_valid_target needs encoder='heightmap'"):
+        ErraFineConfig(bc_any_valid_target=True)
+    with pytest.raises(ValueError, match="does not combine"):
+        ErraFineConfig(encoder="heightmap", bc_any_valid_target=True, augment_mirror=True)
+
+
 def test_without_the_option_the_primitive_index_is_ignored_and_the_network_is_the_papers():
     plain, told = make_policy(seed=3), make_policy(seed=3, use_primitive_index=True)
     assert plain.model.g_mlp[0].in_features == plain.config.language_dim + 1  # g_t = (L_e, T)
@@ -400,6 +475,7 @@ ROLLOUT_FEATURES = {
     "observation.state": {"dtype": "float32", "shape": (1,), "names": ["tactile"]},
     "observation.action_language": {"dtype": "string", "shape": (1,), "names": None},
     "observation.primitive_index": {"dtype": "int64", "shape": (1,), "names": None},
+    "observation.valid_actions": {"dtype": "float32", "shape": (4, 5), "names": ["target", "bin"]},
     "action": {"dtype": "float32", "shape": (5,), "names": ["x", "y", "z", "yaw", "close"]},
     "target_pose": {"dtype": "float32", "shape": (4,), "names": ["x_m", "y_m", "z_m", "yaw_rad"]},
     "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
@@ -408,6 +484,16 @@ ROLLOUT_FEATURES = {
     "task_id": {"dtype": "string", "shape": (1,), "names": None},
     "seed": {"dtype": "int64", "shape": (1,), "names": None},
 }
+
+
+def toy_valid_actions(action: np.ndarray, k: int) -> np.ndarray:
+    """The label, and at a first primitive a second valid action two x bins away (as two objects that both do)."""
+    valid = np.full((4, 5), -1.0, np.float32)
+    valid[0] = action
+    if k == 0:
+        valid[1] = action
+        valid[1, 0] = (action[0] + 2) % ACTION_NVEC[0]
+    return valid
 
 
 def make_rollouts_dataset(root: Path, n_episodes: int):
@@ -433,6 +519,7 @@ def make_rollouts_dataset(root: Path, n_episodes: int):
                         "observation.state": obs["tactile"],
                         "observation.action_language": obs["action_language"],
                         "observation.primitive_index": np.array([k], np.int64),
+                        "observation.valid_actions": toy_valid_actions(action, k),
                         "action": action.astype(np.float32),
                         "target_pose": action_to_pose(action).as_array(),
                         "next.reward": np.array([reward], np.float32),
@@ -450,11 +537,16 @@ def make_rollouts_dataset(root: Path, n_episodes: int):
     return ds
 
 
-@pytest.mark.parametrize("use_primitive_index", [False, True])
-def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch, use_primitive_index):
+@pytest.mark.parametrize(
+    "use_primitive_index, any_valid",
+    [(False, False), (True, False), (False, True)],
+    ids=["", "index", "any_valid"],
+)
+def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch, use_primitive_index, any_valid):
     """``lerobot-train --policy.type=erra_fine`` on a rollouts-like dataset writes a loadable checkpoint; with
     ``use_primitive_index`` the rollouts' ``observation.primitive_index`` reaches the policy through LeRobot's
-    processors (in training and at inference)."""
+    processors (in training and at inference); with ``bc_any_valid_target`` so does ``observation.valid_actions``
+    in training (the loss refuses a batch without it), and the policy never asks for it as an input."""
     from lerobot.configs import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
     from lerobot.scripts import lerobot_train
@@ -480,6 +572,8 @@ def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch, use_primitive_index)
         f"--output_dir={out}",
         f"--policy.use_primitive_index={str(use_primitive_index).lower()}",
     ]
+    if any_valid:
+        argv += ["--policy.encoder=heightmap", "--policy.bc_any_valid_target=true"]
     monkeypatch.setattr(sys, "argv", argv)
     lerobot_train.main()
 
@@ -501,3 +595,4 @@ def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch, use_primitive_index)
     assert action.shape == (1, 5)
     assert ((action >= 0) & (action < torch.tensor(ACTION_NVEC))).all()
     assert (PRIMITIVE_INDEX_KEY in cfg.input_features) == use_primitive_index
+    assert VALID_ACTIONS_KEY not in cfg.input_features and cfg.bc_any_valid_target == any_valid

@@ -339,3 +339,35 @@ def test_the_heightmap_convolutions_run_channels_last_with_the_contiguous_values
     assert torch.allclose(fast, ref, rtol=1e-4, atol=1e-5)
     for g, r in zip(fast_grads, ref_grads, strict=True):
         assert torch.allclose(g, r, rtol=1e-3, atol=1e-5 * float(r.abs().max()))
+
+
+@pytest.mark.parametrize("coords", [True, False])
+def test_without_coordinate_channels_the_xy_map_moves_with_the_heightmap(coords, tmp_path):
+    """heightmap_coords=False: the x/y map sees only the heightmap, so an object moved by whole bins moves its
+    logits with it, away from the grid's edges; with the coordinate channels (the default, every earlier
+    checkpoint) the same place scores differently by where it is."""
+    from erra_hub.policies.heightmap import CELLS_PER_BIN as C
+
+    torch.manual_seed(0)
+    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_coords=coords))
+    assert policy.model.conv1[0].in_channels == (3 if coords else 1)
+    nx, ny = ACTION_NVEC[:2]
+
+    def xy_map(bin_x, bin_y):
+        hm = torch.zeros(1, 1, nx * C, ny * C)
+        hm[0, 0, bin_x * C : (bin_x + 2) * C, bin_y * C : (bin_y + 2) * C] = 4.0  # an 4 cm object, 4 cm tall
+        policy.model.project.forward = lambda depth: hm  # the heightmap itself, no camera
+        with torch.no_grad():
+            ids = policy.tokenizer(["Grasp a round object"])
+            out = policy.model(torch.zeros(1, 1, 8, 8), ids, torch.zeros(1, 1)).xy_logits
+        return out.view(nx, ny)
+
+    a, b = xy_map(11, 12), xy_map(12, 14)  # moved by (1, 2) bins
+    # 10 bins from every edge the convolutions' view (about +-9 bins) does not reach the zero padding
+    same = torch.allclose(a[10:13, 10:21], b[11:14, 12:23], atol=1e-5)
+    assert same is (not coords)
+    policy.save_pretrained(tmp_path / "p")
+    assert ErraFinePolicy.from_pretrained(tmp_path / "p").config.heightmap_coords is coords
+    if coords:
+        with pytest.raises(ValueError, match="heightmap_coords=False needs encoder='heightmap'"):
+            ErraFineConfig(encoder="image", heightmap_coords=False)

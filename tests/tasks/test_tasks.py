@@ -129,6 +129,34 @@ def test_an_indefinite_grasp_succeeds_on_any_object_of_its_kind_but_not_on_other
     assert not skill_succeeded(world, named)
 
 
+def test_valid_actions_hold_a_grasp_of_every_object_an_indefinite_step_may_take(world):
+    """Row 0 is the oracle's action; the rows after it, one per other round object on the table, each grasp
+    an object that succeeds the skill; a definite step and a later primitive have the one row."""
+    from erra_hub.core.constants import MAX_VALID_TARGETS
+    from erra_hub.tasks.skills import oracle_action, skill_succeeded, start_skill, valid_actions
+
+    seed = next(s for s in range(1, 60, 2) if len(Episode(world, "grasp_round", s).task.spec.rounds) >= 2)
+    Episode(world, "grasp_round", seed)
+    ctx = start_skill(world, "Grasp a round object")
+    valid = valid_actions(world, ctx, 0)
+    n = len(ctx.alternatives)
+    assert valid.shape == (MAX_VALID_TARGETS, 5) and n >= 2
+    assert np.array_equal(valid[0], oracle_action(world, ctx, 0))
+    assert (valid[n:] == -1).all() and (valid[:n] >= 0).all()
+    assert len({tuple(r[:2]) for r in valid[:n]}) == n  # each object its own cell
+    for row in valid[1:n]:  # not the oracle's choice, yet the skill succeeds
+        Episode(world, "grasp_round", seed)  # the same start state
+        again = start_skill(world, "Grasp a round object")
+        world.execute(row)
+        world.execute(oracle_action(world, again, 1))
+        assert world.held_key() not in (None, ctx.target) and skill_succeeded(world, again)
+    lifted = valid_actions(world, again, 1)
+    assert np.array_equal(lifted[0], oracle_action(world, again, 1)) and (lifted[1:] == -1).all()
+    Episode(world, "cut_object", 1)
+    cut = start_skill(world, "Grasp the knife")
+    assert (valid_actions(world, cut, 0)[1:] == -1).all()
+
+
 @pytest.mark.parametrize("task_id", ["cut_with_knife", "cut_object"])
 def test_after_a_cut_the_camera_sees_the_halves(world, task_id):
     """The cut ends with the knife withdrawn towards the robot: the halves' gap is what tells the planner the

@@ -17,6 +17,7 @@ from erra_hub.core.constants import (
     DEPTH_KEY,
     DEPTH_WIDTH,
     PRIMITIVE_INDEX_KEY,
+    VALID_ACTIONS_KEY,
 )
 from erra_hub.core.language import MAX_SKILL_LENGTH
 from erra_hub.policies.checks import DEPTH_UNITS
@@ -128,6 +129,13 @@ class ErraFineConfig(PreTrainedConfig):
     # heightmap encoder, with a ceiling: the points above it (the arm and what it holds) as a second heightmap
     # channel, so the network still sees the hand and the held knife without them hiding the scene.
     heightmap_above_layer: bool = False
+    # heightmap encoder only: the grid's (x, y) coordinates as two input channels beside the heightmap (CoordConv),
+    # which lets the x/y map prefer places by where they are, not only by what is there. The scripted indefinite
+    # grasps ("Grasp a round object", "Grasp an object") take the valid object closest to the robot, so that
+    # preference is learnt, and a non-valid object nearer the robot can win over the valid one (docs/motor.md).
+    # False: the map sees only the heightmap (the grid's edges still mark where it ends). True: every checkpoint
+    # before this option.
+    heightmap_coords: bool = True
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -145,6 +153,13 @@ class ErraFineConfig(PreTrainedConfig):
 
     # BC warm start through lerobot-train (paper: Adam, lr 1e-4)
     bc_label_sigma_bins: float = 0.0  # > 0: Gaussian label smoothing of the x, y, yaw targets (bins)
+    # BC (heightmap encoder, joint x/y map): the x/y loss is the likelihood of *any* object the primitive may act
+    # on, -log(sum of the map's probabilities over their cells), from the rollouts' ``observation.valid_actions``
+    # (several rows only at the first primitive of "Grasp an object" / "Grasp a round object"); z, yaw and close
+    # learn the action of the valid object the map scores highest. The scripted skill takes the one nearest the
+    # robot, a choice no grasp needs, and with one label the map learns to prefer near places over the right
+    # kind of object (docs/motor.md). False: the label's cell alone, as every checkpoint before this option.
+    bc_any_valid_target: bool = False
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
@@ -187,8 +202,20 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(
                 "heightmap_late_film needs encoder='heightmap' (it modulates the heightmap features)"
             )
+        if not self.heightmap_coords and self.encoder != "heightmap":
+            raise ValueError("heightmap_coords=False needs encoder='heightmap' (it is the heightmap's input)")
         if self.heightmap_ceiling_m is not None and self.encoder != "heightmap":
             raise ValueError("heightmap_ceiling_m needs encoder='heightmap' (it crops the heightmap)")
+        if self.bc_any_valid_target:
+            if self.encoder != "heightmap" or not self.joint_xy:
+                raise ValueError(
+                    "bc_any_valid_target needs encoder='heightmap' and joint_xy=True (its joint x/y map)"
+                )
+            if self.augment_shift_bins or self.augment_mirror or self.bc_label_sigma_bins > 0:
+                raise ValueError(
+                    "bc_any_valid_target does not combine with augment_shift_bins, augment_mirror or "
+                    "bc_label_sigma_bins (they move or smooth the label alone)"
+                )
         check_ceiling(
             self.heightmap_ceiling_m,
             self.heightmap_above_layer,
@@ -257,6 +284,9 @@ class ErraFineConfig(PreTrainedConfig):
             }
             if self.use_primitive_index:
                 self.input_features[PRIMITIVE_INDEX_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+        self.input_features.pop(
+            VALID_ACTIONS_KEY, None
+        )  # a training label (bc_any_valid_target), never an input
         if not self.use_primitive_index:
             self.input_features.pop(PRIMITIVE_INDEX_KEY, None)
         elif PRIMITIVE_INDEX_KEY not in self.input_features:

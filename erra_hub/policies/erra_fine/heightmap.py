@@ -115,7 +115,12 @@ class ErraFineHeightmapNetwork(nn.Module):
             nn.Linear(config.language_dim + config.state_dim, config.g_hidden_dim), nn.ReLU()
         )
         self.conv1 = nn.Sequential(
-            nn.Conv2d(2 + (2 if config.heightmap_above_layer else 1), ch, 3, padding=1),
+            nn.Conv2d(
+                (2 if config.heightmap_coords else 0) + (2 if config.heightmap_above_layer else 1),
+                ch,
+                3,
+                padding=1,
+            ),
             nn.ReLU(),
             nn.Conv2d(ch, ch, 3, padding=1),
             nn.ReLU(),
@@ -171,7 +176,11 @@ class ErraFineHeightmapNetwork(nn.Module):
         if mirror is not None:
             hm = mirror_heightmap(hm, mirror)
         g = self.g_mlp(torch.cat([self.text_encoder(token_ids), gated_state(state, self.config)], dim=1))
-        x = torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1)
+        x = (
+            torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1)
+            if self.config.heightmap_coords
+            else hm
+        )
         # Channels-last: oneDNN's 16-channel convolutions (forward and backward) run 1.2-1.4x faster on CPU in
         # that layout (`benchmarks/bench_train_step.py --policy fine`); the layout changes, not the values.
         f = self.conv1(x.contiguous(memory_format=torch.channels_last))

@@ -19,7 +19,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
 from erra_hub.core.actions import ACTION_NAMES
-from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, PRIMITIVE_INDEX_KEY
+from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, PRIMITIVE_INDEX_KEY, VALID_ACTIONS_KEY
 from erra_hub.policies.checks import check_depth_m, check_tactile
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
 from erra_hub.policies.erra_fine.state import gated_state, state_vector
@@ -59,6 +59,24 @@ def check_depth(depth_m, config: ErraFineConfig, allow_downsampled: bool = False
             f"got shape {tuple(depth_m.shape)}"
         )
     return depth_m
+
+
+def valid_cell_scores(joint: Tensor, valid: Tensor, ny: int) -> Tensor:
+    """(B, M) log-probabilities of the joint x/y map (B, nx * ny, x-major) at the cells of ``valid`` (B, M, 5),
+    -inf for padding rows and for a row whose cell an earlier row already has (each cell counted once)."""
+    logp = F.log_softmax(joint, dim=1)
+    used = (valid >= 0).all(2)
+    cells = (valid[..., 0] * ny + valid[..., 1]).clamp(min=0)
+    earlier = (cells[:, :, None] == cells[:, None, :]) & used[:, None, :]
+    first = ~torch.tril(earlier, diagonal=-1).any(2)
+    scores = logp.gather(1, cells)
+    return scores.masked_fill(~(used & first), float("-inf"))
+
+
+def any_valid_xy_loss(joint: Tensor, valid: Tensor, ny: int) -> Tensor:
+    """-log(sum of the joint map's probabilities over the valid rows' cells), the batch mean: the x/y loss of a
+    primitive that any of several objects will do (row 0, the label, is always valid)."""
+    return -torch.logsumexp(valid_cell_scores(joint, valid, ny), dim=1).mean()
 
 
 @dataclass
@@ -213,12 +231,16 @@ class ErraFinePolicy(PreTrainedPolicy):
         With ``bc_label_sigma_bins > 0`` the x and y targets are Gaussians over neighbouring bins
         (yaw: over the circular bin distance): bins are ordinal, and smoothing lets nearby positions
         share gradient instead of every bin being learnt from its own few examples.
+
+        With ``bc_any_valid_target`` the x/y loss is that of any valid object's cell (``any_valid_xy_loss``) and
+        the other coordinates learn the valid action whose cell the map scores highest.
         """
         depth, ids, state = self._batch_inputs(batch)
         target = batch[ACTION]
         if target.ndim == 3:  # (B, 1, 5) when an action horizon of 1 is requested
             target = target[:, 0]
         target = self._check_action_bins(target)
+        valid = self._valid_actions(batch, target) if self.config.bc_any_valid_target else None
         augment = {}
         if self.training and self.config.augment_shift_bins > 0:
             augment["shift_bins"], target = self._random_shift(target)
@@ -226,12 +248,20 @@ class ErraFinePolicy(PreTrainedPolicy):
             augment["mirror"], target = self._random_mirror(target)
         out = self.model(depth, ids, state, **augment)
         logits = self.model.split_logits(out.logits)
+        joint = self._joint_xy(out)
+        if valid is not None:
+            with torch.no_grad():
+                target = valid[
+                    torch.arange(len(valid)),
+                    valid_cell_scores(joint, valid, self.config.action_nvec[1]).argmax(1),
+                ]
         losses = [
             F.cross_entropy(lg, self._soft_target(i, target[:, i], lg.shape[1]))
             for i, lg in enumerate(logits)
         ]
-        joint = self._joint_xy(out)
-        if joint is not None:  # x and y from one cross-entropy on the joint map (weight 2: two coordinates)
+        if valid is not None:
+            losses[0] = losses[1] = any_valid_xy_loss(joint, valid, self.config.action_nvec[1])
+        elif joint is not None:  # x and y from one cross-entropy on the joint map (weight 2: two coordinates)
             losses[0] = losses[1] = F.cross_entropy(joint, self._soft_xy_target(target[:, 0], target[:, 1]))
         loss = torch.stack(losses).mean()
         with torch.no_grad():
@@ -241,6 +271,31 @@ class ErraFinePolicy(PreTrainedPolicy):
         info |= {f"acc_{n}": float(c) for n, c in zip(ACTION_NAMES, correct.float().mean(0), strict=True)}
         info["acc_all"] = float(correct.all(1).float().mean())
         return loss, info
+
+    def _valid_actions(self, batch: dict, target: Tensor) -> Tensor:
+        """(B, M, 5) long bins of ``batch[VALID_ACTIONS_KEY]``, -1 rows padding; checked against ``target``."""
+        if VALID_ACTIONS_KEY not in batch:
+            raise ValueError(
+                f"bc_any_valid_target needs {VALID_ACTIONS_KEY!r} in the batch (rollouts recorded since it was "
+                "added; regenerate older ones with erra-generate)"
+            )
+        valid = batch[VALID_ACTIONS_KEY]
+        if valid.ndim == 4:  # (B, 1, M, 5) with an observation horizon of 1
+            valid = valid[:, 0]
+        n = len(self.config.action_nvec)
+        if valid.ndim != 3 or valid.shape[0] != target.shape[0] or valid.shape[2] != n:
+            raise ValueError(f"{VALID_ACTIONS_KEY} must be (B, M, {n}) bins, got {tuple(valid.shape)}")
+        rounded = valid.round()
+        if not torch.equal(rounded, valid):
+            raise ValueError(f"{VALID_ACTIONS_KEY} must hold whole bins")
+        valid = rounded.long().to(target.device)
+        if not torch.equal(valid[:, 0], target):
+            raise ValueError(f"{VALID_ACTIONS_KEY}'s first row must be the label {ACTION!r}")
+        used = (valid >= 0).all(2)
+        if not torch.equal(used, ~(valid == -1).all(2)):
+            raise ValueError(f"{VALID_ACTIONS_KEY}: a row is either whole bins or all -1 (padding)")
+        self._check_action_bins(valid[used])
+        return valid
 
     def _random_shift(self, target: Tensor) -> tuple[Tensor, Tensor]:
         """(B, 2) random x/y bin shifts within +-augment_shift_bins that keep each target on the grid,
