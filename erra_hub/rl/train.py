@@ -276,6 +276,11 @@ class FinePPORun:
                 "PPO does not feed the primitive index: this erra_fine policy has use_primitive_index=True "
                 "(train it with BC / erra-dagger, or PPO a policy without it)"
             )
+        if self.policy.config.heightmap_cell_heads:
+            raise ValueError(
+                "PPO's action distribution takes z, yaw and close independent of the cell: this erra_fine policy "
+                "has heightmap_cell_heads=True (train it with BC / erra-dagger, or PPO a policy without it)"
+            )
         self.venv = self._make_venv()
         self.model = PPO(
             ErraFineActorCriticPolicy,

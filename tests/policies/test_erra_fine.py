@@ -270,6 +270,37 @@ def test_bc_any_valid_target_learns_one_whole_valid_action_where_the_labels_disa
     assert decided[True] in (a, b)
 
 
+@pytest.mark.parametrize("cell_heads", [True, False])
+def test_cell_heads_read_z_yaw_and_close_where_the_map_chose(cell_heads):
+    """One image, two objects that both do, the label one or the other: the map learns both cells. With
+    ``heightmap_cell_heads`` z and yaw are read at the cell chosen, so every sampled action is one object's
+    whole action; from the map-wide pool they are one mixture, and half the samples take one object's place
+    with the other's height and turn."""
+    a, b = [3, 5, 1, 0, 1], [20, 28, 4, 2, 1]
+    depth = torch.from_numpy(np.repeat(table_depth(1), 4, 0))[:, None]
+    batch = {
+        DEPTH_KEY: depth,
+        STATE_KEY: torch.zeros(4, 1),
+        ACTION_LANGUAGE_KEY: ["Grasp an object"] * 4,
+        "action": torch.tensor([a, b, a, b]).float(),
+    }
+    policy = make_policy(encoder="heightmap", heightmap_cell_heads=cell_heads).train()
+    opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
+    for _ in range(200):
+        loss, _ = policy.forward(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    torch.manual_seed(0)
+    sampled = policy.eval().act(
+        depth[:1, 0].expand(64, -1, -1), ["Grasp an object"] * 64, np.zeros(64), False
+    )
+    rows = [r[:4] for r in sampled.tolist() if tuple(r[:2]) in ((3, 5), (20, 28))]
+    assert len(rows) >= 56 and {tuple(r[:2]) for r in rows} == {(3, 5), (20, 28)}  # the map: both objects
+    whole = sum(r in (a[:4], b[:4]) for r in rows)
+    assert whole == len(rows) if cell_heads else whole < len(rows) - 8
+
+
 def test_bc_any_valid_target_refuses_a_batch_without_or_with_bad_valid_actions():
     policy = make_policy(encoder="heightmap", bc_any_valid_target=True).train()
     batch = {
@@ -291,6 +322,8 @@ def test_bc_any_valid_target_refuses_a_batch_without_or_with_bad_valid_actions()
         ErraFineConfig(bc_any_valid_target=True)
     with pytest.raises(ValueError, match="does not combine"):
         ErraFineConfig(encoder="heightmap", bc_any_valid_target=True, augment_mirror=True)
+    with pytest.raises(ValueError, match="heightmap_cell_heads needs encoder='heightmap'"):
+        ErraFineConfig(heightmap_cell_heads=True)
 
 
 def test_without_the_option_the_primitive_index_is_ignored_and_the_network_is_the_papers():

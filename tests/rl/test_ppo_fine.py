@@ -380,6 +380,10 @@ def test_a_policy_of_the_wrong_type_or_shape_is_refused_before_any_env_starts(tm
         (dict(init=str(small), policy={}), "takes depth \\(120, 160\\)"),
         (dict(policy=TINY | {"action_nvec": [24, 33, 8, 4, 2]}), "action heads"),
         (dict(policy=TINY | {"use_primitive_index": True}), "PPO does not feed the primitive index"),
+        (
+            dict(policy=TINY | {"encoder": "heightmap", "heightmap_cell_heads": True}),
+            "heightmap_cell_heads=True",
+        ),
     ):
         with pytest.raises(ValueError, match=match):
             FinePPORun(ppo_config(tmp_path / "out", env_id=env, vec_env="subproc", **kw))

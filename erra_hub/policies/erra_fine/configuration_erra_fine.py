@@ -160,6 +160,12 @@ class ErraFineConfig(PreTrainedConfig):
     # robot, a choice no grasp needs, and with one label the map learns to prefer near places over the right
     # kind of object (docs/motor.md). False: the label's cell alone, as every checkpoint before this option.
     bc_any_valid_target: bool = False
+    # heightmap encoder only: z, yaw and close are read from the features of one x/y cell (Transporter's way): in
+    # BC the label's (with bc_any_valid_target, the chosen valid object's), when acting the map's argmax (or the
+    # sampled cell). False: from the features pooled over the whole map by its softmax, which mixes the objects
+    # the map spreads over (the z and yaw of one piece of trash with another's). PPO refuses it (its
+    # distribution treats z, yaw and close as independent of the cell).
+    heightmap_cell_heads: bool = False
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
@@ -206,6 +212,10 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError("heightmap_coords=False needs encoder='heightmap' (it is the heightmap's input)")
         if self.heightmap_ceiling_m is not None and self.encoder != "heightmap":
             raise ValueError("heightmap_ceiling_m needs encoder='heightmap' (it crops the heightmap)")
+        if self.heightmap_cell_heads and (self.encoder != "heightmap" or not self.joint_xy):
+            raise ValueError(
+                "heightmap_cell_heads needs encoder='heightmap' and joint_xy=True (its joint x/y map)"
+            )
         if self.bc_any_valid_target:
             if self.encoder != "heightmap" or not self.joint_xy:
                 raise ValueError(

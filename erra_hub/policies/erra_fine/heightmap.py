@@ -17,6 +17,8 @@ The projection lives in ``erra_hub.policies.heightmap`` (shared with the planner
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -164,11 +166,14 @@ class ErraFineHeightmapNetwork(nn.Module):
         state: Tensor,
         shift_bins: Tensor | None = None,
         mirror: Tensor | None = None,
+        choose_cell: Callable[[Tensor], Tensor] | None = None,
     ) -> Tensor:
         """(B, X_BINS*Y_BINS + hidden): the spatial x/y logits, then the trunk features.
 
         BC augmentations: ``shift_bins`` (B, 2) ints translate each heightmap by that many x/y bins first;
         then ``mirror`` (B,) bools flip the chosen heightmaps along y (the grid is symmetric about y = 0).
+        With ``heightmap_cell_heads`` the trunk reads the features of one cell: ``choose_cell`` (B, X_BINS*Y_BINS)
+        logits -> (B,) cell indices (x-major), the map's argmax without it.
         """
         hm = self.project(depth_m)
         if shift_bins is not None:
@@ -190,12 +195,20 @@ class ErraFineHeightmapNetwork(nn.Module):
         if self.late_film is not None:
             f = _film(f, self.late_film(g))
         xy = self.xy_logits(f)[:, 0]  # (B, X_BINS, Y_BINS)
-        attn = torch.softmax(xy.flatten(1), dim=1).view_as(xy)
-        pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
+        if self.config.heightmap_cell_heads:
+            flat = xy.flatten(1)
+            cell = flat.argmax(1) if choose_cell is None else choose_cell(flat)
+            ny = xy.shape[2]
+            pooled = f[
+                torch.arange(f.shape[0], device=f.device), :, cell // ny, cell % ny
+            ]  # the chosen cell's
+        else:
+            attn = torch.softmax(xy.flatten(1), dim=1).view_as(xy)
+            pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
         return torch.cat([xy.flatten(1), self.trunk(torch.cat([pooled, g], dim=1))], dim=1)
 
-    def forward(self, depth_m: Tensor, token_ids: Tensor, state: Tensor, **augment: Tensor):
-        """``encode`` (``augment``: its BC augmentations) and the heads on its output."""
+    def forward(self, depth_m: Tensor, token_ids: Tensor, state: Tensor, **augment):
+        """``encode`` (``augment``: its BC augmentations and ``choose_cell``) and the heads on its output."""
         from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
 
         latent = self.encode(depth_m, token_ids, state, **augment)

@@ -246,10 +246,17 @@ class ErraFinePolicy(PreTrainedPolicy):
             augment["shift_bins"], target = self._random_shift(target)
         if self.training and self.config.augment_mirror:
             augment["mirror"], target = self._random_mirror(target)
+        chosen: dict[str, Tensor] = {}
+        if (
+            self.config.heightmap_cell_heads
+        ):  # z, yaw, close read at the label's cell (or the chosen valid one's)
+            augment["choose_cell"] = lambda flat: self._label_cell(flat, target, valid, chosen)
         out = self.model(depth, ids, state, **augment)
         logits = self.model.split_logits(out.logits)
         joint = self._joint_xy(out)
-        if valid is not None:
+        if chosen:
+            target = chosen["target"]
+        elif valid is not None:
             with torch.no_grad():
                 target = valid[
                     torch.arange(len(valid)),
@@ -271,6 +278,16 @@ class ErraFinePolicy(PreTrainedPolicy):
         info |= {f"acc_{n}": float(c) for n, c in zip(ACTION_NAMES, correct.float().mean(0), strict=True)}
         info["acc_all"] = float(correct.all(1).float().mean())
         return loss, info
+
+    def _label_cell(self, flat: Tensor, target: Tensor, valid: Tensor | None, chosen: dict) -> Tensor:
+        """The cell BC reads z, yaw and close at: the label's, or with valid actions the one the map scores
+        highest among them (its row is kept in ``chosen["target"]``)."""
+        ny = self.config.action_nvec[1]
+        if valid is not None:
+            with torch.no_grad():
+                target = valid[torch.arange(len(valid)), valid_cell_scores(flat, valid, ny).argmax(1)]
+        chosen["target"] = target
+        return target[:, 0] * ny + target[:, 1]
 
     def _valid_actions(self, batch: dict, target: Tensor) -> Tensor:
         """(B, M, 5) long bins of ``batch[VALID_ACTIONS_KEY]``, -1 rows padding; checked against ``target``."""
@@ -371,13 +388,25 @@ class ErraFinePolicy(PreTrainedPolicy):
         return action.long()
 
     def _decide(self, depth: Tensor, ids: Tensor, state: Tensor, deterministic: bool) -> Tensor:
-        out = self.model(depth, ids, state)
+        picked: dict[str, Tensor] = {}
+        kwargs = {}
+        if self.config.heightmap_cell_heads and not deterministic:  # z, yaw, close at the sampled cell
+
+            def sample_cell(flat: Tensor) -> Tensor:
+                picked["cell"] = torch.distributions.Categorical(logits=flat).sample()
+                return picked["cell"]
+
+            kwargs["choose_cell"] = sample_cell
+        out = self.model(depth, ids, state, **kwargs)
         logits, joint = self.model.split_logits(out.logits), self._joint_xy(out)
-        if deterministic:
+        if deterministic:  # with heightmap_cell_heads the network read z, yaw, close at this argmax cell
             return self._argmax(logits, joint)
         cols = [torch.distributions.Categorical(logits=lg).sample() for lg in logits]
         if joint is not None:
-            cols[0], cols[1] = self._cell_to_xy(torch.distributions.Categorical(logits=joint).sample())
+            cell = picked.get("cell")
+            if cell is None:
+                cell = torch.distributions.Categorical(logits=joint).sample()
+            cols[0], cols[1] = self._cell_to_xy(cell)
         return torch.stack(cols, dim=1)
 
     @torch.no_grad()
