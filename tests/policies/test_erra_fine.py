@@ -37,6 +37,19 @@ def make_policy(seed: int = 0, **kwargs) -> ErraFinePolicy:
     return ErraFinePolicy(ErraFineConfig(device="cpu", **(TINY | kwargs))).eval()
 
 
+def fit_bc(policy: ErraFinePolicy, batch: dict, steps: int) -> dict:
+    """``steps`` Adam steps (lr 3e-3) of BC on one batch; the last step's info. The policy is left in eval mode."""
+    policy.train()
+    opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
+    for _ in range(steps):
+        loss, info = policy.forward(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    policy.eval()
+    return info
+
+
 def toy_frames(n_episodes: int, seed: int = 0) -> list[dict]:
     """Oracle frames of the toy skill env: depth (240, 320) m, tactile, text, action bins."""
     env, frames = ToySkillEnv(), []
@@ -210,13 +223,8 @@ def test_the_primitive_index_tells_apart_primitives_that_look_alike(encoder):
     }
     decided = {}
     for use in (True, False):
-        policy = make_policy(encoder=encoder, use_primitive_index=use).train()
-        opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
-        for _ in range(150):
-            loss, _ = policy.forward(batch)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+        policy = make_policy(encoder=encoder, use_primitive_index=use)
+        fit_bc(policy, batch, 150)
         decided[use] = policy.eval().act(
             depth[:, 0], batch[ACTION_LANGUAGE_KEY], np.ones(3), primitive_index=[0, 1, 2]
         )
@@ -255,13 +263,8 @@ def test_bc_any_valid_target_learns_one_whole_valid_action_where_the_labels_disa
     }
     info, decided = {}, {}
     for any_valid in (True, False):
-        policy = make_policy(encoder="heightmap", bc_any_valid_target=any_valid).train()
-        opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
-        for _ in range(150):
-            loss, info[any_valid] = policy.forward(batch)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+        policy = make_policy(encoder="heightmap", bc_any_valid_target=any_valid)
+        info[any_valid] = fit_bc(policy, batch, 150)
         decided[any_valid] = (
             policy.eval().act(depth[:1, 0], ["Grasp a round object"], np.zeros(1))[0].tolist()
         )
@@ -284,13 +287,8 @@ def test_cell_heads_read_z_yaw_and_close_where_the_map_chose(cell_heads):
         ACTION_LANGUAGE_KEY: ["Grasp an object"] * 4,
         "action": torch.tensor([a, b, a, b]).float(),
     }
-    policy = make_policy(encoder="heightmap", heightmap_cell_heads=cell_heads).train()
-    opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
-    for _ in range(200):
-        loss, _ = policy.forward(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    policy = make_policy(encoder="heightmap", heightmap_cell_heads=cell_heads)
+    fit_bc(policy, batch, 200)
     torch.manual_seed(0)
     sampled = policy.eval().act(
         depth[:1, 0].expand(64, -1, -1), ["Grasp an object"] * 64, np.zeros(64), False
