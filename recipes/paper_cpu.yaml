@@ -4,7 +4,7 @@
 name: paper_cpu
 description: >-
   The paper's tables on 2 CPU cores: 300 episodes per task, the frozen MiniLM planner (soft prompts) with its
-  w/o-touch and Infer-all twins, the BC + DAgger motor policy and its w/o-touch twin, every row of Tab. 2 and
+  w/o-touch and Infer-all twins, the BC motor policy and its w/o-touch twin, every row of Tab. 2 and
   Tab. 3 plus slip and human-added object, on test seeds.
 generate:
   episodes_per_task: 300
@@ -34,8 +34,15 @@ members:
         log_freq: 200
         num_workers: 1
     train_fine:
+      # BC alone: with these options it met every skill >= 0.96 of the oracle, mean 0.987, in 6,000 steps
+      # (docs/results/bench/fine_cell_heads_v3c_300.md; docs/motor.md). `erra-dagger` still fine-tunes it.
       bc_args: &motor
         policy.encoder: heightmap
+        policy.use_primitive_index: true  # which primitive of the step (the cut's withdraw and blade look alike)
+        policy.heightmap_ceiling_m: 0.18  # the arm above the objects left out of the map
+        policy.heightmap_above_layer: true  # and kept as its own layer
+        policy.bc_any_valid_target: true  # x/y learn any object the step may take (observation.valid_actions)
+        policy.heightmap_cell_heads: true  # z, yaw and close read at the chosen x/y cell
         policy.optimizer_lr: 0.001
         policy.device: cpu
         policy.push_to_hub: false
@@ -44,12 +51,6 @@ members:
         save_freq: 1000
         log_freq: 200
         num_workers: 1
-      dagger_args: &dagger
-        rounds: 2
-        episodes_per_round: 600
-        train_steps: 1500
-        lr: 0.0003
-        train_args: {num_workers: 1}
     push: {coarse_repo_id: lab/erra-coarse-paper-cpu, fine_repo_id: lab/erra-fine-paper-cpu, datasets: true}
     evaluate:
       agent: erra
@@ -66,7 +67,6 @@ members:
       args: {<<: *planner, policy.use_tactile: false}
     train_fine:
       bc_args: {<<: *motor, policy.use_tactile: false}
-      dagger_args: *dagger
     push: {coarse_repo_id: lab/erra-coarse-paper-cpu-no-touch, fine_repo_id: lab/erra-fine-paper-cpu-no-touch, datasets: false}
     evaluate: {agent: erra, trials_per_task: 50, workers: 2}
   infer_all:  # the whole plan from the first observation, executed without replanning, by ERRA's motor policy

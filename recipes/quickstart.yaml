@@ -13,7 +13,7 @@ train_coarse:
     policy.train_image_encoder: true
     policy.optimizer_lr: 0.001
     policy.depth_input: height
-    policy.heightmap_max_m: 0.1
+    policy.heightmap_max_m: 0.3  # plan 90.9 / 89.7 / 90.9% at 3 seeds against 87.9 / 89.4 / 90.6% at 0.1 (docs/planner.md)
     policy.image_crop: "[0.17,0.12,0.58,0.76]"
     policy.tiny_conv_stem: true
     policy.tiny_image_size: 64  # 96 (the default) costs 1.7x a step (bench_train_step_coarse_64px.md); seen plan 91.2% at 2 seeds vs 91.8 / 94.7% at 96 px, 2,400 steps (docs/results/bench/quickstart_planner_64px.md)
@@ -28,6 +28,11 @@ train_coarse:
 train_fine:
   bc_args:
     policy.encoder: heightmap
+    policy.use_primitive_index: true  # the step's primitive as an input (the cut's withdraw and its blade look alike)
+    policy.heightmap_ceiling_m: 0.18  # the arm above the objects left out of the map
+    policy.heightmap_above_layer: true  # and kept as its own layer
+    policy.bc_any_valid_target: true  # x/y learn any object the step may take (observation.valid_actions)
+    policy.heightmap_cell_heads: true  # z, yaw and close read at the chosen x/y cell (docs/motor.md)
     policy.optimizer_lr: 0.001
     policy.device: cpu
     policy.push_to_hub: false
@@ -55,5 +60,5 @@ evaluate:
       plan-only: true
 targets:
   plan_success: 0.9
-  task_success: 0.5
+  task_success: 0.75
   unseen_verb_noun.plan_success: 0.5

@@ -67,7 +67,7 @@ SKILL_LENGTH: dict[Skill, int] = {
     Skill.PLACE_DRAWER: 2,
     Skill.OPEN_DRAWER: 3,  # grip handle, slide back + release, lift
     Skill.CLOSE_DRAWER: 3,  # descend in front of handle, slide forward, lift
-    Skill.CUT: 2,  # blade down through the object, lift
+    Skill.CUT: 3,  # withdraw the knife off the camera's line to the object, blade down through it, lift + withdraw
     Skill.DONE: 0,
 }
 MAX_SKILL_LENGTH = max(SKILL_LENGTH.values())  # the most primitives in one step

@@ -11,8 +11,9 @@ from typing import TYPE_CHECKING
 # The version of what the world and its scripted skills do. Bump it with any change that alters an episode
 # (the oracle traces of tests/test_regression.py change): a generation records it, and data of another
 # version are neither resumed nor reused (erra-generate refuses them; a recipe regenerates). 1: every
-# dataset written before the number existed; 2: the cut ends with the knife withdrawn towards the robot.
-WORLD_VERSION = 2
+# dataset written before the number existed; 2: the cut ends with the knife withdrawn towards the robot;
+# 3: and begins so (a primitive more: held where it was grasped, the arm hid the object to cut from the camera).
+WORLD_VERSION = 3
 
 TASK_IDS: tuple[str, ...] = (
     "open_drawer",

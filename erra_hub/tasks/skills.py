@@ -237,18 +237,22 @@ def _drawer_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
     return _retreat(world, not opening, yaw_rad=0.0)
 
 
-# Where a cut ends: the blade withdrawn towards the robot, at the travel height (x; y stays). Rising in place
-# left the hand and the knife over the cut object, between it and the camera (which looks from the far side
-# of the table): the halves' gap was hidden and the planner could not tell "cut" from "not cut yet"
-# (benchmarks/coarse_errors.py).
+# Where the knife is withdrawn to before and after a cut: towards the robot, at the travel height (x; y stays).
+# After the cut, rising in place left the hand and the knife over the cut object, between it and the camera
+# (which looks from the far side of the table): the halves' gap was hidden and the planner could not tell "cut"
+# from "not cut yet" (benchmarks/coarse_errors.py). Before it, the knife is held where it was grasped, and there
+# the arm hid the object to cut from the camera in 7 of 50 test seeds (benchmarks/target_visibility.py), so the
+# cut's first primitive withdraws it: the blade then comes down on an object the camera sees whole. (Withdrawing
+# at the end of the grasp instead put the arm in the same place before and after the cut, and the planner could
+# no longer tell the two apart: docs/motor.md.)
 CUT_WITHDRAW_X_M = 0.36
 
 
 def _cut_step_action(world: World, ctx: SkillContext, k: int) -> np.ndarray:
-    """Bring the held knife's blade down through the target (k = 0), then lift it and withdraw it towards the
-    robot (k = 1), off the line between the camera and the cut."""
+    """Withdraw the held knife towards the robot, off the line between the camera and the target (k = 0), bring
+    its blade down through the target (k = 1), then lift it and withdraw it again (k = 2)."""
     held = world.held_key()
-    if k == 0 and ctx.target is not None and held is not None and world.objects[held].role == KNIFE:
+    if k == 1 and ctx.target in world.objects and held is not None and world.objects[held].role == KNIFE:
         return _cut_action(world, held, ctx.target)
     return _retreat(world, True, x_m=CUT_WITHDRAW_X_M if world.held_knife() is not None else None)
 

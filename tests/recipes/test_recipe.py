@@ -85,9 +85,37 @@ def test_shipped_recipes_load_and_push_to_their_own_model_ids():
             owners[repo_id] = name
     assert load_recipe("recipes/quickstart.yaml").targets == {
         "plan_success": 0.9,
-        "task_success": 0.5,
+        "task_success": 0.75,
         "unseen_verb_noun.plan_success": 0.5,
     }
+
+
+def test_the_shipped_recipes_motor_options_make_a_valid_policy_config():
+    """Every ``policy.*`` of a shipped recipe's BC builds an ``ErraFineConfig`` (options that refuse each other,
+    e.g. the cell heads without the joint x/y map, fail here rather than minutes into a quickstart)."""
+    from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+    from erra_hub.suite import load_suite
+
+    recipes = {
+        n: load_recipe(f"recipes/{n}.yaml") for n in ("quickstart", "paper", "ablation_no_touch", "infer_all")
+    }
+    recipes.update({f"paper_cpu.{m}": r for m, r in load_suite("recipes/paper_cpu.yaml").members.items()})
+    checked = 0
+    for name, recipe in recipes.items():
+        args = {
+            k.removeprefix("policy."): v
+            for k, v in recipe.train_fine.bc_args.items()
+            if k.startswith("policy.")
+        }
+        if args:
+            try:
+                ErraFineConfig(**args)
+            except ValueError as e:
+                pytest.fail(f"recipe {name}: {e}")
+            checked += 1
+    assert checked >= 4
+    qs = load_recipe("recipes/quickstart.yaml").train_fine.bc_args
+    assert qs["policy.bc_any_valid_target"] and qs["policy.heightmap_cell_heads"]
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ from erra_hub.envs.episode import Episode
 from erra_hub.envs.oracle import run_oracle_episode
 from erra_hub.sim.world import World
 from erra_hub.tasks import FAMILIES, TASK_IDS, TASKS, make_task, resolve_task_ids
-from erra_hub.tasks.skills import run_skill
+from erra_hub.tasks.skills import oracle_action, run_skill, start_skill
 
 
 @pytest.fixture(scope="module")
@@ -157,15 +157,66 @@ def test_valid_actions_hold_a_grasp_of_every_object_an_indefinite_step_may_take(
     assert (valid_actions(world, cut, 0)[1:] == -1).all()
 
 
-@pytest.mark.parametrize("task_id", ["cut_with_knife", "cut_object"])
-def test_after_a_cut_the_camera_sees_the_halves(world, task_id):
-    """The cut ends with the knife withdrawn towards the robot: the halves' gap is what tells the planner the
-    cut is done, and a hand left over them (between them and the camera) hid it."""
+def _seen_height_m(ep: Episode, key: str, around: int = 0, ceiling_m: float | None = None) -> float:
+    """The highest point the camera's heightmap holds at ``key``'s cell (and ``around`` cells about it), metres;
+    ``ceiling_m``: of the points up to that height (the arm above it left out)."""
     import torch
 
     from erra_hub.core.actions import X_MIN, X_STEP, Y_MIN, Y_STEP
     from erra_hub.policies.heightmap import CELLS_PER_BIN, HEIGHTMAP_UNIT_M, HeightmapProjector
 
+    depth = torch.from_numpy(ep.observe().depth_m[None, None]).float()
+    heights = HeightmapProjector(ceiling_m=ceiling_m)(depth)[0, 0]
+    cell = X_STEP / CELLS_PER_BIN
+    x, y = ep.world.position(key)[:2]
+    i, j = int((x - X_MIN + X_STEP / 2) / cell), int((y - Y_MIN + Y_STEP / 2) / cell)
+    return float(heights[i - around : i + around + 1, j - around : j + around + 1].max()) * HEIGHTMAP_UNIT_M
+
+
+def test_before_the_blade_comes_down_the_camera_sees_the_object_to_cut(world):
+    """The cut's first primitive withdraws the knife towards the robot: held where it was grasped, the arm stood
+    between the camera and the object to cut in about one cut of seven (docs/motor.md). Withdrawn, it is behind
+    the object (the camera looks from the far side), so the camera sees the object's top: the points up to
+    0.18 m hold it (above them, a heightmap cell of an object near the robot's edge holds the arm)."""
+    checked = 0
+    for task_id in ("cut_with_knife", "cut_object"):
+        for seed in range(1, 60, 2):
+            ep = Episode(world, task_id, seed)
+            while not (step := ep.oracle_next_step()).startswith("Cut"):
+                run_skill(world, step)
+            ctx = start_skill(world, step)
+            world.execute(oracle_action(world, ctx, 0))
+            assert world.held_knife() is not None
+            seen, top = _seen_height_m(ep, ctx.target, 1, ceiling_m=0.18), float(world.aabb(ctx.target)[1][2])
+            assert abs(seen - top) < 0.01, (
+                task_id,
+                seed,
+                seen,
+                top,
+            )  # the object's own top, seen past the arm
+            checked += 1
+    assert checked == 60
+
+
+def test_a_cut_made_at_the_withdraw_leaves_the_lift_as_the_next_label(world):
+    """DAgger labels the policy's states: where its first cut primitive already brings the blade through the
+    object (the oracle withdraws there), the object is halves at k = 1 and the label is the lift and withdraw
+    of k = 2, not the blade again (nor an error: the target's key is gone)."""
+    from erra_hub.tasks.predicates import is_cut
+
+    ep = Episode(world, "cut_with_knife", 1)
+    while not (step := ep.oracle_next_step()).startswith("Cut"):
+        run_skill(world, step)
+    ctx = start_skill(world, step)
+    world.execute(oracle_action(world, ctx, 1))  # the blade, one primitive early
+    assert is_cut(world, ctx.target) and ctx.target not in world.objects
+    assert np.array_equal(oracle_action(world, ctx, 1), oracle_action(world, ctx, 2))
+
+
+@pytest.mark.parametrize("task_id", ["cut_with_knife", "cut_object"])
+def test_after_a_cut_the_camera_sees_the_halves(world, task_id):
+    """The cut ends with the knife withdrawn towards the robot: the halves' gap is what tells the planner the
+    cut is done, and a hand left over them (between them and the camera) hid it."""
     for seed in (3, 5, 8):
         ep = Episode(world, task_id, seed)
         while not (step := ep.oracle_next_step()).startswith("Cut"):
@@ -174,11 +225,6 @@ def test_after_a_cut_the_camera_sees_the_halves(world, task_id):
         run_skill(world, step)
         halves = [k for k, o in world.objects.items() if o.parent is not None and name in k]
         assert len(halves) == 2, (seed, list(world.objects))
-        heights = HeightmapProjector()(torch.from_numpy(ep.observe().depth_m[None, None]).float())[0, 0]
-        cell = X_STEP / CELLS_PER_BIN
         for key in halves:
-            x, y = world.position(key)[:2]
-            i, j = int((x - X_MIN + X_STEP / 2) / cell), int((y - Y_MIN + Y_STEP / 2) / cell)
-            seen = float(heights[i, j]) * HEIGHTMAP_UNIT_M
-            top = float(world.aabb(key)[1][2])
+            seen, top = _seen_height_m(ep, key), float(world.aabb(key)[1][2])
             assert seen <= top + 0.01, (seed, key, seen, top)  # the half's own top, not a hand above it
