@@ -18,8 +18,9 @@ def test_held_knife_blade_cuts_the_object_into_two_halves(world):
     ctx, _ = run_skill(world, "Grasp the knife")
     assert skill_succeeded(world, ctx) and world.held_key() == "knife"
     ctx = start_skill(world, "Cut the apple")
-    assert not world.halves_of("apple")
-    world.execute(oracle_action(world, ctx, 0))
+    world.execute(oracle_action(world, ctx, 0))  # the withdrawal towards the robot: no cut yet
+    assert not world.halves_of("apple") and world.held_key() == "knife"
+    world.execute(oracle_action(world, ctx, 1))  # the blade
     halves = world.halves_of("apple")
     assert len(halves) == 2 and "apple" not in world.objects
     assert skill_succeeded(world, ctx)

@@ -19,7 +19,7 @@ RERUN_CLI = Path(sys.executable).with_name("rerun")
 
 def test_entities_and_entry_counts(logged_episode):
     r, rows = logged_episode.result, read_rows(logged_episode.path)
-    assert r.success and r.decisions == 3 and r.primitives == 4
+    assert r.success and r.decisions == 3 and r.primitives == 5  # Grasp the knife 2, Cut 3
     expected = {
         bp.DEPTH_ENTITY: len(logged_episode.depths),  # each observation once: r.primitives + 1
         bp.POINTS_ENTITY: len(logged_episode.depths),
