@@ -35,7 +35,8 @@ members:
         num_workers: 1
     train_fine:
       # BC alone: with these options it met every skill >= 0.96 of the oracle, mean 0.987, in 6,000 steps
-      # (docs/results/bench/fine_cell_heads_v3c_300.md; docs/motor.md). `erra-dagger` still fine-tunes it.
+      # (docs/results/bench/fine_cell_heads_v3c_300.md; at training seed 1001: 0.980, the round grasp 0.94,
+      # fine_cell_heads_seeds_v3_300.md; docs/motor.md). `erra-dagger` still fine-tunes it.
       bc_args: &motor
         policy.encoder: heightmap
         policy.use_primitive_index: true  # which primitive of the step (the cut's withdraw and blade look alike)
