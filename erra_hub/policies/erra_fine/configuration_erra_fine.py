@@ -294,9 +294,8 @@ class ErraFineConfig(PreTrainedConfig):
             }
             if self.use_primitive_index:
                 self.input_features[PRIMITIVE_INDEX_KEY] = PolicyFeature(FeatureType.STATE, (1,))
-        self.input_features.pop(
-            VALID_ACTIONS_KEY, None
-        )  # a training label (bc_any_valid_target), never an input
+        # a training label (bc_any_valid_target), never an input
+        self.input_features.pop(VALID_ACTIONS_KEY, None)
         if not self.use_primitive_index:
             self.input_features.pop(PRIMITIVE_INDEX_KEY, None)
         elif PRIMITIVE_INDEX_KEY not in self.input_features:

@@ -73,6 +73,14 @@ def valid_cell_scores(joint: Tensor, valid: Tensor, ny: int) -> Tensor:
     return scores.masked_fill(~(used & first), float("-inf"))
 
 
+def best_valid_row(joint: Tensor, valid: Tensor, ny: int) -> Tensor:
+    """(B, 5) the row of ``valid`` (B, M, 5) whose cell the joint x/y map scores highest (no gradient)."""
+    with torch.no_grad():
+        return valid[
+            torch.arange(len(valid), device=valid.device), valid_cell_scores(joint, valid, ny).argmax(1)
+        ]
+
+
 def any_valid_xy_loss(joint: Tensor, valid: Tensor, ny: int) -> Tensor:
     """-log(sum of the joint map's probabilities over the valid rows' cells), the batch mean: the x/y loss of a
     primitive that any of several objects will do (row 0, the label, is always valid)."""
@@ -247,9 +255,8 @@ class ErraFinePolicy(PreTrainedPolicy):
         if self.training and self.config.augment_mirror:
             augment["mirror"], target = self._random_mirror(target)
         chosen: dict[str, Tensor] = {}
-        if (
-            self.config.heightmap_cell_heads
-        ):  # z, yaw, close read at the label's cell (or the chosen valid one's)
+        # z, yaw, close read at the label's cell (or the chosen valid one's)
+        if self.config.heightmap_cell_heads:
             augment["choose_cell"] = lambda flat: self._label_cell(flat, target, valid, chosen)
         out = self.model(depth, ids, state, **augment)
         logits = self.model.split_logits(out.logits)
@@ -257,11 +264,7 @@ class ErraFinePolicy(PreTrainedPolicy):
         if chosen:
             target = chosen["target"]
         elif valid is not None:
-            with torch.no_grad():
-                target = valid[
-                    torch.arange(len(valid)),
-                    valid_cell_scores(joint, valid, self.config.action_nvec[1]).argmax(1),
-                ]
+            target = best_valid_row(joint, valid, self.config.action_nvec[1])
         losses = [
             F.cross_entropy(lg, self._soft_target(i, target[:, i], lg.shape[1]))
             for i, lg in enumerate(logits)
@@ -284,8 +287,7 @@ class ErraFinePolicy(PreTrainedPolicy):
         highest among them (its row is kept in ``chosen["target"]``)."""
         ny = self.config.action_nvec[1]
         if valid is not None:
-            with torch.no_grad():
-                target = valid[torch.arange(len(valid)), valid_cell_scores(flat, valid, ny).argmax(1)]
+            target = best_valid_row(flat, valid, ny)
         chosen["target"] = target
         return target[:, 0] * ny + target[:, 1]
 
