@@ -7,7 +7,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: quickstart test install lint bench clean oracle viewer-check readme-images artifacts
+# `make paper`: the paper's Tab. 2 and Tab. 3 in one run (recipes/paper_cpu.yaml; its budget is two hours on 2 cores).
+.PHONY: quickstart paper test install lint bench clean oracle viewer-check readme-images artifacts
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -50,6 +51,9 @@ artifacts: $(STAMP)
 
 quickstart: $(STAMP)
 	HF_HUB_OFFLINE=1 $(BIN)/erra-run recipes/quickstart.yaml
+
+paper: $(STAMP)
+	HF_HUB_OFFLINE=1 $(BIN)/erra-run recipes/paper_cpu.yaml
 
 oracle: $(STAMP)
 	HF_HUB_OFFLINE=1 $(BIN)/erra-oracle --tasks all --episodes-per-task 100 --workers 2 --out outputs/oracle_100.json

@@ -124,6 +124,8 @@ class Recipe:
     targets: dict[str, float] = field(
         default_factory=dict
     )  # e.g. {"plan_success": 0.85, "task_success": 0.5}
+    # targets reported as met or MISSED but left out of erra-run's exit status (a gate without enough margin)
+    advisory_targets: list[str] = field(default_factory=list)
     parallel_training: bool = True  # train_coarse and train_fine side by side
 
 
@@ -181,10 +183,38 @@ def _check_targets(recipe: Recipe) -> None:
             raise ValueError(f"target {key!r}: the metric must be plan_success or task_success")
         if name and name not in names:
             raise ValueError(f"target {key!r} names no evaluate.extra run; extra runs: {names}")
+    for key in recipe.advisory_targets:
+        if key not in recipe.targets:
+            raise ValueError(f"advisory_targets names {key!r}, which is not a target: {list(recipe.targets)}")
 
 
 def targets_met(targets: dict[str, float], measured: dict[str, float | None]) -> bool:
-    return all(measured[k] is not None and measured[k] >= goal for k, goal in targets.items())
+    return not missed_targets(targets, measured)
+
+
+def missed_targets(targets: dict[str, float], measured: dict[str, float | None]) -> list[str]:
+    """The targets not reached (or not measured), in the recipe's order."""
+    return [k for k, goal in targets.items() if measured[k] is None or measured[k] < goal]
+
+
+def gates_line(summary: dict | None) -> str | None:
+    """The last line of a run whose gates were missed (``erra-run`` then exits with ``GATE_MISSED``), else None.
+
+    A gate is a target not listed in ``advisory_targets`` (reported, but not part of the exit status).
+    """
+    if not summary:
+        return None
+    advisory = set(summary.get("advisory_targets") or ())
+    missed = [k for k in missed_targets(summary["targets"], summary["measured"]) if k not in advisory]
+    if not missed:
+        return None
+    shown = []
+    for k in missed:
+        v = summary["measured"][k]
+        shown.append(
+            f"{k} {'not measured' if v is None else f'{100 * v:.1f}%'} < {100 * summary['targets'][k]:.1f}%"
+        )
+    return "gates missed: " + "; ".join(shown)
 
 
 def print_targets(targets: dict[str, float], measured: dict[str, float | None]) -> None:
@@ -619,6 +649,7 @@ class RecipeRunner:
             "targets": self.r.targets,
             "measured": measured,
             "targets_met": targets_met(self.r.targets, measured),
+            "advisory_targets": self.r.advisory_targets,
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         print((self.eval_dir() / "report.md").read_text())
@@ -654,7 +685,8 @@ class RecipeRunner:
             )
 
     # -- driver ------------------------------------------------------------------------------------
-    def run(self, start: str = STAGES[0], stop: str = STAGES[-1]) -> None:
+    def run(self, start: str = STAGES[0], stop: str = STAGES[-1]) -> dict | None:
+        """Runs the chosen stages; returns the report stage's summary (None when it did not run)."""
         chosen = chosen_stages(start, stop)
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "recipe.json").write_text(json.dumps(asdict(self.r), indent=2))
@@ -697,6 +729,7 @@ class RecipeRunner:
                 raise errors[0]
         if "report" in chosen:
             console.print_json(json.dumps(result))
+        return result
 
     def _timed(self, stage: str):
         t0, started = time.perf_counter(), time.time()

@@ -57,6 +57,8 @@ class Suite:
     # "MEMBER.METRIC" or "MEMBER.EXTRA.METRIC", e.g. {"erra.task_success": 0.9}
     targets: dict[str, float] = field(default_factory=dict)
     parallel_jobs: int = 2  # trainings run at once (one process per core)
+    budget_s: float | None = None  # the run's wall-time budget; the report says whether it was met
+    advisory_targets: list[str] = field(default_factory=list)  # targets left out of erra-run's exit status
 
 
 def is_suite_file(path: str | Path) -> bool:
@@ -70,7 +72,16 @@ def load_suite(path: str | Path) -> Suite:
     if not path.exists():
         raise ValueError(f"suite not found: {path}")
     data = yaml.safe_load(path.read_text()) or {}
-    allowed = ("name", "description", "generate", "members", "targets", "parallel_jobs")
+    allowed = (
+        "name",
+        "description",
+        "generate",
+        "members",
+        "targets",
+        "parallel_jobs",
+        "budget_s",
+        "advisory_targets",
+    )
     for key in data:
         if key not in allowed:
             raise ValueError(f"unknown suite key {key!r}; allowed: {list(allowed)}")
@@ -83,6 +94,11 @@ def load_suite(path: str | Path) -> Suite:
     jobs = data.get("parallel_jobs", 2)
     if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
         raise ValueError(f"suite key 'parallel_jobs' must be an int >= 1, got {jobs!r}")
+    budget = data.get("budget_s")
+    if budget is not None and (
+        not isinstance(budget, int | float) or isinstance(budget, bool) or budget <= 0
+    ):
+        raise ValueError(f"suite key 'budget_s' must be a number of seconds > 0, got {budget!r}")
     gen = _build(GenerateStage, data.get("generate") or {}, "generate")
     members: dict[str, Recipe] = {}
     for member, section in members_raw.items():
@@ -109,6 +125,8 @@ def load_suite(path: str | Path) -> Suite:
         generate=gen,
         targets=data.get("targets") or {},
         parallel_jobs=jobs,
+        budget_s=budget,
+        advisory_targets=list(data.get("advisory_targets") or []),
     )
     _check_suite_targets(suite)
     return suite
@@ -138,6 +156,9 @@ def _check_members(members: dict[str, Recipe]) -> None:
 
 
 def _check_suite_targets(suite: Suite) -> None:
+    for key in suite.advisory_targets:
+        if key not in suite.targets:
+            raise ValueError(f"advisory_targets names {key!r}, which is not a target: {list(suite.targets)}")
     for key, goal in suite.targets.items():
         member, _, rest = key.partition(".")
         if member not in suite.members:
@@ -318,15 +339,19 @@ class SuiteRunner:
 
         reports = self.eval_reports()
         measured = {key: self._measured(key) for key in self.s.targets}
+        total = self.busy_seconds()
         meta = {
             "title": f"ERRA: the paper tables, reproduced (suite {self.s.name})",
             "suite": self.s.name,
             "command": self.data.command,
             "stage_seconds": self.stage_seconds(),
-            "total_seconds": self.busy_seconds(),
+            "total_seconds": total,
+            "budget_s": self.s.budget_s,
+            "budget_met": None if self.s.budget_s is None else total <= self.s.budget_s,
             "targets": self.s.targets,
             "measured": measured,
             "targets_met": targets_met(self.s.targets, measured),
+            "advisory_targets": self.s.advisory_targets,
         }
         report = build_paper_report(reports, meta)
         write_paper_report(self.report_dir(), report)
@@ -339,6 +364,9 @@ class SuiteRunner:
         compare(dirs, self.report_dir() / "compare")
         print((self.report_dir() / "report.md").read_text())
         print_targets(self.s.targets, measured)
+        if self.s.budget_s is not None:
+            verdict = "met" if meta["budget_met"] else "MISSED"
+            print(f"budget: {total:.0f} s of stages (budget {self.s.budget_s:.0f} s): {verdict}")
         return report
 
     def _measured(self, key: str) -> float | None:

@@ -12,6 +12,7 @@ generate:
   workers: 2
   seed_start: 0
 parallel_jobs: 2  # trainings at once, one process per core
+budget_s: 7200  # the whole run on a quiet 2-core machine; the report prints it as met or MISSED
 members:
   erra:
     train_coarse:
@@ -22,10 +23,11 @@ members:
         policy.train_image_encoder: true
         policy.optimizer_lr: 0.001
         policy.depth_input: height
-        policy.heightmap_max_m: 0.1
+        policy.heightmap_max_m: 0.3  # world version 3: the held knife is withdrawn above 0.1 m
         policy.image_crop: "[0.17,0.12,0.58,0.76]"
         policy.tiny_conv_stem: true
-        policy.augment_shift_px: 4
+        policy.tiny_image_size: 64  # the quickstart's: 96 px costs 1.7x a step, and the training stage has 45 minutes
+        policy.augment_shift_px: 3  # 4 px of 96, scaled
         policy.tiny_dropout: 0.1
         policy.device: cpu
         batch_size: 32
@@ -53,23 +55,23 @@ members:
         log_freq: 200
         num_workers: 1
     push: {coarse_repo_id: lab/erra-coarse-paper-cpu, fine_repo_id: lab/erra-fine-paper-cpu, datasets: true}
-    evaluate:
+    evaluate:  # 30 trials per task on the seen split (a 95% interval of about +-3 points at 90%), 20 elsewhere
       agent: erra
-      trials_per_task: 100
+      trials_per_task: 30
       workers: 2
       extra:
-        - {name: unseen_verb, split: unseen_verb, trials-per-task: 50}
-        - {name: unseen_noun, split: unseen_noun, trials-per-task: 50}
-        - {name: unseen_verb_noun, split: unseen_verb_noun, trials-per-task: 50}
-        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 50}
-        - {name: human_add, perturbation: human_add, trials-per-task: 50}
+        - {name: unseen_verb, split: unseen_verb, trials-per-task: 20, plan-only: true}  # Tab. 3 reports plans
+        - {name: unseen_noun, split: unseen_noun, trials-per-task: 20, plan-only: true}
+        - {name: unseen_verb_noun, split: unseen_verb_noun, trials-per-task: 20, plan-only: true}
+        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 20}
+        - {name: human_add, perturbation: human_add, trials-per-task: 20}
   no_touch:  # ERRA w/o touch: no tactile input to either policy
     train_coarse:
       args: {<<: *planner, policy.use_tactile: false}
     train_fine:
       bc_args: {<<: *motor, policy.use_tactile: false}
     push: {coarse_repo_id: lab/erra-coarse-paper-cpu-no-touch, fine_repo_id: lab/erra-fine-paper-cpu-no-touch, datasets: false}
-    evaluate: {agent: erra, trials_per_task: 50, workers: 2}
+    evaluate: {agent: erra, trials_per_task: 20, workers: 2}
   infer_all:  # the whole plan from the first observation, executed without replanning, by ERRA's motor policy
     train_coarse:
       args: {<<: *planner, policy.plan_mode: infer_all}
@@ -77,14 +79,14 @@ members:
     push: {coarse_repo_id: lab/erra-coarse-paper-cpu-infer-all, fine_repo_id: lab/erra-fine-paper-cpu-infer-all, datasets: false}
     evaluate:
       agent: infer_all
-      trials_per_task: 50
+      trials_per_task: 20
       workers: 2
       extra:
-        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 50}
-        - {name: human_add, perturbation: human_add, trials-per-task: 50}
-targets:  # the issue's targets for the closed loop (learned planner + learned motor policy)
-  erra.plan_success: 0.95
-  erra.task_success: 0.9
+        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 20}
+        - {name: human_add, perturbation: human_add, trials-per-task: 20}
+targets:  # the closed loop (learned planner + learned motor policy) and Tab. 3's plans, against the paper's
+  erra.plan_success: 0.97
+  erra.task_success: 0.92
   erra.unseen_verb.plan_success: 0.76
   erra.unseen_noun.plan_success: 0.78
   erra.unseen_verb_noun.plan_success: 0.62

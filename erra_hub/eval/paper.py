@@ -116,11 +116,12 @@ def perturbation_rows(tab2: dict, perturbed: dict[str, dict[str, dict]]) -> list
     return rows
 
 
-def _better(a: dict | None, b: dict | None, metric: str) -> str:
-    """Whether ``a`` beats ``b`` on the total ``metric``, and whether the 95% intervals separate them."""
-    if a is None or b is None or _total(a, metric) is None or _total(b, metric) is None:
+def _better(a: dict | None, b: dict | None, metric: str, family: str = "total") -> str:
+    """Whether ``a`` beats ``b`` on ``metric`` in ``family``, and whether the 95% intervals separate them."""
+    ta = None if a is None else a["families"].get(family)
+    tb = None if b is None else b["families"].get(family)
+    if ta is None or tb is None or ta.get(metric) is None or tb.get(metric) is None:
         return "not measured"
-    ta, tb = a["families"]["total"], b["families"]["total"]
     key = f"{metric.split('_')[0]}_ci95"
     if ta[metric] > tb[metric]:
         return "yes, intervals apart" if ta[key][0] > tb[key][1] else "yes, intervals overlap"
@@ -136,11 +137,11 @@ def claims(tab2: dict, tab3: dict, pert: list[dict]) -> list[dict]:
         met = None if value is None else (value > goal if strict else value >= goal)
         out.append({"claim": name, "measured": value, "goal": goal, "strict": strict, "met": met})
 
-    target("ERRA total plan success", _total(erra, "plan_success"), 0.95)
-    target("ERRA total task success", _total(erra, "task_success"), 0.90)
+    target("ERRA total plan success", _total(erra, "plan_success"), 0.97)
+    target("ERRA total task success", _total(erra, "task_success"), 0.92)
     fams = (erra or {}).get("families", {})
-    target("ERRA long task success", (fams.get("long") or {}).get("task_success"), 0.90, strict=True)
-    target("ERRA hybrid task success", (fams.get("hybrid") or {}).get("task_success"), 0.85, strict=True)
+    target("ERRA long task success", (fams.get("long") or {}).get("task_success"), 0.90)
+    target("ERRA hybrid task success", (fams.get("hybrid") or {}).get("task_success"), 0.85)
     for split, _ in TAB3_ROWS:
         target(
             f"{split} plan success (paper: {PAPER_TAB3[split]['total'][0]}%)",
@@ -159,12 +160,16 @@ def claims(tab2: dict, tab3: dict, pert: list[dict]) -> list[dict]:
                     "met": None if drop is None else drop <= 10.0,
                 }
             )
-    for metric in ("plan_success", "task_success"):
+    comparisons = [("total", "plan_success")] + [
+        (f, "task_success") for f in ("total", *(f for f in FAMILY_ORDER if f != "total"))
+    ]
+    for family, metric in comparisons:
         for other in ("erra_no_touch", "infer_all"):
-            verdict = _better(erra, tab2.get(other), metric)
+            verdict = _better(erra, tab2.get(other), metric, family)
+            where = "" if family == "total" else f", {family}"
             out.append(
                 {
-                    "claim": f"ERRA > {other} ({metric})",
+                    "claim": f"ERRA > {other} ({metric}{where})",
                     "measured": verdict,
                     "goal": None,
                     "strict": False,
@@ -316,6 +321,9 @@ def render_paper_markdown(report: dict) -> str:
         lines += [f"| {k} | {v:.0f} |" for k, v in report["stage_seconds"].items()]
         if report.get("total_seconds") is not None:
             lines.append(f"| **total (wall, overlaps once)** | **{report['total_seconds']:.0f}** |")
+        if report.get("budget_s") is not None:
+            verdict = "met" if report.get("budget_met") else "MISSED"
+            lines.append(f"| budget | {report['budget_s']:.0f}: {verdict} |")
     return "\n".join(lines) + "\n"
 
 

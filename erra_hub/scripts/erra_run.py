@@ -3,6 +3,10 @@
 erra-run recipes/quickstart.yaml [--from STAGE] [--to STAGE] [--out DIR]
 erra-run recipes/paper_cpu.yaml   # a suite: members sharing one generation, reported as the paper's tables
 erra-run recipes/paper_cpu.yaml --member erra --from push   # one member's stages only (no report)
+
+Exit status: 0 when the run finished and met its gates (the recipe's ``targets``, less its
+``advisory_targets``); 3 (``GATE_MISSED``) when it finished and missed one, named on the last line; 1 when a
+stage failed; 2 for a bad recipe or flag. ``--no-gates`` reports the targets but exits 0 on a miss.
 """
 
 from __future__ import annotations
@@ -11,8 +15,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from erra_hub.recipe import STAGES
+from erra_hub.recipe import STAGES, gates_line
 from erra_hub.suite import run_any
+
+GATE_MISSED = 3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,14 +33,21 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="a suite's member to run (repeatable); the shared generation runs if needed, the report does not",
     )
+    ap.add_argument(
+        "--no-gates", action="store_true", help="report the targets but exit 0 when one is missed"
+    )
     a = ap.parse_args(argv)
     try:
-        run_any(a.recipe, a.out, a.start, a.stop, a.member)
+        result = run_any(a.recipe, a.out, a.start, a.stop, a.member)
     except ValueError as e:
         ap.error(str(e))
     except RuntimeError as e:
         print(f"erra-run: {e}", file=sys.stderr)
         return 1
+    line = gates_line(result)
+    if line and not a.no_gates:
+        print(f"erra-run: {line}", file=sys.stderr)
+        return GATE_MISSED
     return 0
 
 

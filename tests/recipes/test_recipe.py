@@ -416,3 +416,38 @@ def test_a_new_world_version_generates_the_data_again_and_retrains(fake_recipe, 
     assert "--overwrite=true" in generate and "--resume=true" not in generate
     ran = {c[0].rsplit("/", 1)[-1] for c in fake.commands}
     assert {"erra-train-coarse", "erra-lerobot-train", "erra-eval"} <= ran
+
+
+@pytest.mark.parametrize(
+    "edit, flags, code",
+    [
+        ({}, [], 0),  # the micro recipe's gates are 0%: met
+        ({"targets": {"plan_success": 1.01, "unseen.plan_success": 0.0}}, [], 3),
+        ({"targets": {"plan_success": 1.01, "unseen.plan_success": 0.0}}, ["--no-gates"], 0),
+        (
+            {
+                "targets": {"plan_success": 1.01, "unseen.plan_success": 0.0},
+                "advisory_targets": ["plan_success"],
+            },
+            [],
+            0,
+        ),
+    ],
+)
+def test_erra_run_exits_3_naming_each_missed_gate(fake_recipe, tmp_path, capsys, edit, flags, code):
+    from erra_hub.scripts.erra_run import GATE_MISSED, main
+
+    make = fake_recipe[1]
+    make({**MICRO, **edit})  # writes tmp_path / "r.yaml"
+    assert main([str(tmp_path / "r.yaml"), "--out", str(tmp_path / "out"), *flags]) == code
+    err = capsys.readouterr().err.strip().splitlines()
+    if code == GATE_MISSED:
+        assert err[-1].startswith("erra-run: gates missed: plan_success ") and err[-1].endswith("< 101.0%")
+        assert "unseen" not in err[-1]  # a met gate is not named
+
+
+def test_advisory_targets_must_be_targets(tmp_path):
+    path = tmp_path / "r.yaml"
+    path.write_text(yaml.safe_dump({**MICRO, "advisory_targets": ["task_success"]}))
+    with pytest.raises(ValueError, match="advisory_targets names 'task_success'"):
+        load_recipe(path)

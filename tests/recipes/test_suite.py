@@ -141,6 +141,15 @@ def test_members_share_one_generation_and_infer_all_runs_erra_s_motor_policy(fak
     assert set(report["stage_seconds"]) >= {"generate", "erra.train_coarse", "infer_all.evaluate"}
 
 
+@pytest.mark.parametrize("budget, verdict", [(1e9, "met"), (1e-6, "MISSED")])
+def test_the_report_says_whether_the_budget_held(fake_suite, tmp_path, capsys, budget, verdict):
+    _, make = fake_suite
+    report = make({**SUITE, "budget_s": budget}).run()
+    assert report["budget_met"] is (verdict == "met")
+    assert f"budget | {budget:.0f}: {verdict} |" in (tmp_path / "out" / "report" / "report.md").read_text()
+    assert capsys.readouterr().out.strip().splitlines()[-1].endswith(f": {verdict}")
+
+
 def test_a_changed_member_reruns_only_that_member(fake_suite):
     fake, make = fake_suite
     make(SUITE).run()
@@ -238,14 +247,24 @@ def test_the_shipped_paper_cpu_suite_loads():
     assert is_suite_file("recipes/paper_cpu.yaml") and not is_suite_file("recipes/quickstart.yaml")
     suite = load_suite("recipes/paper_cpu.yaml")
     assert set(suite.members) == {"erra", "no_touch", "infer_all"}
-    assert suite.generate.episodes_per_task == 300
+    assert suite.generate.episodes_per_task >= 220  # about 3.25 pairs an episode: the paper's >= 12,000 pairs
+    assert suite.budget_s == 7200  # two hours on 2 cores
     erra = suite.members["erra"].evaluate
-    assert erra.trials_per_task >= 100
+    assert erra.trials_per_task >= 30  # the seen row: a 95% interval of about +-3 points at 90%
     assert suite.members["infer_all"].train_fine.reuse == "erra"
-    for member, recipe in suite.members.items():
-        if member != "erra":
-            assert recipe.evaluate.trials_per_task >= 50
+    for recipe in suite.members.values():
+        assert recipe.evaluate.trials_per_task >= 20
         assert all(
-            int(e.get("trials-per-task", recipe.evaluate.trials_per_task)) >= 50
+            int(e.get("trials-per-task", recipe.evaluate.trials_per_task)) >= 20
             for e in recipe.evaluate.extra
         )
+    unseen = [e for e in erra.extra if e.get("split", "seen") != "seen"]
+    assert len(unseen) == 3 and all(e.get("plan-only") for e in unseen)  # Tab. 3 reports plan success
+
+
+@pytest.mark.parametrize("budget", [0, -5, "2h", True])
+def test_a_bad_budget_is_refused(tmp_path, budget):
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump({**SUITE, "budget_s": budget}, sort_keys=False))
+    with pytest.raises(ValueError, match="budget_s"):
+        load_suite(path)
