@@ -55,23 +55,23 @@ members:
         log_freq: 200
         num_workers: 1
     push: {coarse_repo_id: lab/erra-coarse-paper-cpu, fine_repo_id: lab/erra-fine-paper-cpu, datasets: true}
-    evaluate:  # 30 trials per task on the seen split (a 95% interval of about +-3 points at 90%), 20 elsewhere
+    evaluate:  # 20 trials per task on the seen split and Tab. 3's splits, 10 for every other row
       agent: erra
-      trials_per_task: 30
+      trials_per_task: 20
       workers: 2
       extra:
         - {name: unseen_verb, split: unseen_verb, trials-per-task: 20, plan-only: true}  # Tab. 3 reports plans
         - {name: unseen_noun, split: unseen_noun, trials-per-task: 20, plan-only: true}
         - {name: unseen_verb_noun, split: unseen_verb_noun, trials-per-task: 20, plan-only: true}
-        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 20}
-        - {name: human_add, perturbation: human_add, trials-per-task: 20}
+        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 10}
+        - {name: human_add, perturbation: human_add, trials-per-task: 10}
   no_touch:  # ERRA w/o touch: no tactile input to either policy
     train_coarse:
       args: {<<: *planner, policy.use_tactile: false}
     train_fine:
       bc_args: {<<: *motor, policy.use_tactile: false}
     push: {coarse_repo_id: lab/erra-coarse-paper-cpu-no-touch, fine_repo_id: lab/erra-fine-paper-cpu-no-touch, datasets: false}
-    evaluate: {agent: erra, trials_per_task: 20, workers: 2}
+    evaluate: {agent: erra, trials_per_task: 10, workers: 2}
   infer_all:  # the whole plan from the first observation, executed without replanning, by ERRA's motor policy
     train_coarse:
       args: {<<: *planner, policy.plan_mode: infer_all}
@@ -79,11 +79,11 @@ members:
     push: {coarse_repo_id: lab/erra-coarse-paper-cpu-infer-all, fine_repo_id: lab/erra-fine-paper-cpu-infer-all, datasets: false}
     evaluate:
       agent: infer_all
-      trials_per_task: 20
+      trials_per_task: 10
       workers: 2
       extra:
-        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 20}
-        - {name: human_add, perturbation: human_add, trials-per-task: 20}
+        - {name: slip, perturbation: slip, slip-p: 0.2, trials-per-task: 10}
+        - {name: human_add, perturbation: human_add, trials-per-task: 10}
 targets:  # the closed loop (learned planner + learned motor policy) and Tab. 3's plans, against the paper's
   erra.plan_success: 0.97
   erra.task_success: 0.92

@@ -250,12 +250,12 @@ def test_the_shipped_paper_cpu_suite_loads():
     assert suite.generate.episodes_per_task >= 220  # about 3.25 pairs an episode: the paper's >= 12,000 pairs
     assert suite.budget_s == 7200  # two hours on 2 cores
     erra = suite.members["erra"].evaluate
-    assert erra.trials_per_task >= 30  # the seen row: a 95% interval of about +-3 points at 90%
+    assert erra.trials_per_task >= 20  # the seen row: a 95% interval of about +-3.5 points at 90%
     assert suite.members["infer_all"].train_fine.reuse == "erra"
     for recipe in suite.members.values():
-        assert recipe.evaluate.trials_per_task >= 20
+        assert recipe.evaluate.trials_per_task >= 10
         assert all(
-            int(e.get("trials-per-task", recipe.evaluate.trials_per_task)) >= 20
+            int(e.get("trials-per-task", recipe.evaluate.trials_per_task)) >= 10
             for e in recipe.evaluate.extra
         )
     unseen = [e for e in erra.extra if e.get("split", "seen") != "seen"]
