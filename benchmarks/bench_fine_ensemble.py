@@ -16,7 +16,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_fine  # noqa: E402
 
-from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput  # noqa: E402
+from erra_hub.policies.erra_fine.output import ErraFineOutput  # noqa: E402
 
 _load_one = bench_fine.load_policy
 

@@ -7,15 +7,13 @@ generate:
   seed_start: 0
 train_coarse:
   args:
-    policy.backbone: google/t5-base-lm-adapt
-    policy.image_encoder: openai/clip-vit-base-patch32
-    policy.train_backbone: false
-    policy.optimizer_lr: 5.0e-5
+    policy.preset: paper  # frozen T5-base and CLIP from the Hub, soft prompts (lr 5e-5)
     policy.num_epochs: 10
     policy.use_tactile: false
     batch_size: 8
 train_fine:
   bc_args:
+    policy.preset: paper  # the paper's conv network over the depth image, which PPO fine-tunes
     batch_size: 64
     steps: 20000
     policy.use_tactile: false

@@ -16,19 +16,8 @@ budget_s: 7200  # the whole run on a quiet 2-core machine; the report prints it 
 members:
   erra:
     train_coarse:
+      # ErraCoarseConfig's defaults (the shipped MiniLM planner, docs/planner.md); the recipe sets its size
       args: &planner
-        policy.backbone: minilm  # frozen all-MiniLM-L6-v2 + peft prefix tuning + a small fusion T5
-        policy.lm_word_dropout: 0.15
-        policy.image_encoder: tiny
-        policy.train_image_encoder: true
-        policy.optimizer_lr: 0.001
-        policy.depth_input: height
-        policy.heightmap_max_m: 0.3  # world version 3: the held knife is withdrawn above 0.1 m
-        policy.image_crop: "[0.17,0.12,0.58,0.76]"
-        policy.tiny_conv_stem: true
-        policy.tiny_image_size: 64  # the quickstart's: 96 px costs 1.7x a step, and the training stage has 45 minutes
-        policy.augment_shift_px: 3  # 4 px of 96, scaled
-        policy.tiny_dropout: 0.1
         policy.device: cpu
         batch_size: 32
         steps: 5000
@@ -36,19 +25,11 @@ members:
         log_freq: 200
         num_workers: 1
     train_fine:
-      # BC alone: with these options it met every skill >= 0.96 of the oracle, mean 0.987, in 6,000 steps
-      # (docs/results/bench/fine_cell_heads_v3c_300.md; at training seed 1001: 0.980, the round grasp 0.94,
-      # fine_cell_heads_seeds_v3_300.md; docs/motor.md). `erra-dagger` still fine-tunes it.
+      # ErraFineConfig's defaults (the shipped BC motor policy, docs/motor.md); the recipe sets its size. At
+      # 300 episodes per task, 6,000 steps met every skill >= 0.96 of the oracle, mean 0.987
+      # (docs/results/bench/fine_cell_heads_v3c_300.md). `erra-dagger` still fine-tunes it.
       bc_args: &motor
-        policy.encoder: heightmap
-        policy.use_primitive_index: true  # which primitive of the step (the cut's withdraw and blade look alike)
-        policy.heightmap_ceiling_m: 0.18  # the arm above the objects left out of the map
-        policy.heightmap_above_layer: true  # and kept as its own layer
-        policy.bc_any_valid_target: true  # x/y learn any object the step may take (observation.valid_actions)
-        policy.heightmap_cell_heads: true  # z, yaw and close read at the chosen x/y cell
-        policy.optimizer_lr: 0.001
         policy.device: cpu
-        policy.push_to_hub: false
         batch_size: 32
         steps: 6000
         save_freq: 1000

@@ -141,6 +141,7 @@ def _coarse_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
     for depth_input in ("intensity", "height", "heightmap"):
         torch.manual_seed(0)
         cfg = ErraCoarseConfig(
+            preset="paper",
             device="cpu",
             backbone="tiny",
             image_encoder="tiny",
@@ -181,7 +182,7 @@ def _fine_outputs(depth_b: np.ndarray) -> dict[str, np.ndarray]:
     for encoder in ("image", "heightmap"):
         torch.manual_seed(0)
         kwargs = dict(TINY_FINE) if encoder == "image" else {"encoder": "heightmap"}
-        policy = ErraFinePolicy(ErraFineConfig(device="cpu", **kwargs)).eval()
+        policy = ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu", **kwargs)).eval()
         batch = {
             DEPTH_KEY: torch.from_numpy(depth_b)[:, None],
             ACTION_LANGUAGE_KEY: list(FINE_STEPS),

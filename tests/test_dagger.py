@@ -23,7 +23,7 @@ TINY = dict(
 
 def save_fine(path, **overrides) -> str:
     torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", **(TINY | overrides)))
+    policy = ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu", **(TINY | overrides)))
     policy.save_pretrained(path)
     for proc in make_erra_fine_pre_post_processors(policy.config):
         proc.save_pretrained(path)
@@ -109,7 +109,7 @@ def test_bad_input_is_refused_before_any_env_starts(tmp_path, monkeypatch, init,
 
     monkeypatch.setattr(gym, "make", no_env)
     coarse = tmp_path / "coarse"
-    ErraCoarseConfig().save_pretrained(coarse)
+    ErraCoarseConfig(preset="paper").save_pretrained(coarse)
     old = tmp_path / "old_rollouts" / "meta"  # recorded before observation.valid_actions was added
     old.mkdir(parents=True)
     info = json.loads((Path(rollouts) / "meta" / "info.json").read_text())

@@ -332,7 +332,11 @@ class FinePPORun:
             torch.nn.init.zeros_(policy.model.value_head.weight)
             torch.nn.init.zeros_(policy.model.value_head.bias)
             return policy
-        pcfg = ErraFineConfig(device=cfg.device, use_tactile=cfg.use_tactile, **cfg.policy)
+        # From scratch: the paper's network unless --policy names another preset (PPO cannot yet optimise the
+        # shipped one: its cell heads and primitive index, ``check_fine_config``).
+        pcfg = ErraFineConfig(
+            device=cfg.device, use_tactile=cfg.use_tactile, **{"preset": "paper", **cfg.policy}
+        )
         if cfg.env_id.endswith("ErraSkill-v0"):
             check_fine_config(pcfg, "--policy")
         return ErraFinePolicy(pcfg).train()

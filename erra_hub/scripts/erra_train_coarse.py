@@ -10,14 +10,15 @@ plugin imported, the decoded training frames kept in memory); it only
 * reads depth as the policy expects it (``policy.depth_unit`` follows ``--dataset.depth_output_unit``)
   and turns ImageNet statistics off (they do not apply to depth).
 
-Paper recipe (needs the Hub)::
+The shipped planner (the defaults: frozen MiniLM, a small fusion T5 and image encoder; offline, CPU)::
 
-    erra-train-coarse --dataset.repo_id=lab/erra-coarse-pairs --dataset.root=DIR --output_dir=OUT --batch_size=8
+    erra-train-coarse --dataset.repo_id=lab/erra-coarse-pairs --dataset.root=DIR --output_dir=OUT \
+        --policy.device=cpu --batch_size=32 --steps=5000
 
-Offline CPU recipe (``tiny`` backbones; they also train T5 and CLIP, at lr 1e-3, see ErraCoarseConfig)::
+The paper's network (frozen T5-base and CLIP from the Hub, soft prompts only)::
 
-    erra-train-coarse --dataset.repo_id=lab/erra-coarse-pairs --dataset.root=DIR --output_dir=OUT \\
-        --policy.backbone=tiny --policy.image_encoder=tiny --policy.device=cpu --batch_size=32 --num_workers=0
+    erra-train-coarse --policy.preset=paper --dataset.repo_id=lab/erra-coarse-pairs --dataset.root=DIR \
+        --output_dir=OUT --batch_size=8
 
 Variants: ``--policy.use_tactile=false`` (ERRA w/o touch), ``--policy.plan_mode=infer_all`` (Infer-all).
 """

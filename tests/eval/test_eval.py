@@ -242,7 +242,7 @@ def test_side_weights_hash_the_loaded_file(tmp_path):
     from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
     from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 
-    ErraFinePolicy(ErraFineConfig()).save_pretrained(tmp_path / "fine")
+    ErraFinePolicy(ErraFineConfig(preset="paper")).save_pretrained(tmp_path / "fine")
     sha = file_sha256(tmp_path / "fine" / "model.safetensors")
     assert side_weights(EvalConfig(fine=str(tmp_path / "fine"))) == {"fine_sha256": sha}
     assert side_weights(EvalConfig()) == {}
@@ -258,7 +258,7 @@ def test_bad_input_errors_before_any_episode(tmp_path):
     from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
     from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 
-    ErraFinePolicy(ErraFineConfig()).save_pretrained(tmp_path / "fine")
+    ErraFinePolicy(ErraFineConfig(preset="paper")).save_pretrained(tmp_path / "fine")
     with pytest.raises(ValueError, match="'erra_fine' checkpoint"):
         evaluate(
             EvalConfig(
@@ -321,7 +321,7 @@ def test_a_worker_that_cannot_load_a_policy_stops_the_run_with_the_reason(tmp_pa
     from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
     from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 
-    ErraFinePolicy(ErraFineConfig()).save_pretrained(tmp_path / "fine")
+    ErraFinePolicy(ErraFineConfig(preset="paper")).save_pretrained(tmp_path / "fine")
     (tmp_path / "fine" / "model.safetensors").write_bytes(b"not a safetensors file")
     cfg = EvalConfig(
         fine=str(tmp_path / "fine"),

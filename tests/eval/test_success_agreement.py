@@ -76,7 +76,7 @@ def bundle(tmp_path_factory):
     root = tmp_path_factory.mktemp("agree")
     torch.manual_seed(0)
     ErraCoarsePolicy(tiny_config()).save_pretrained(root / "coarse")
-    ErraFinePolicy(ErraFineConfig(device="cpu")).save_pretrained(root / "fine")
+    ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu")).save_pretrained(root / "fine")
     make_bundle(root / "coarse", root / "fine", root / "bundle")
     return root / "bundle"
 

@@ -8,7 +8,7 @@ def test_policy_push_then_from_pretrained_by_repo_id_offline(tmp_path, local_hub
     from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
     from erra_hub.scripts.erra_push import push
 
-    policy = ErraFinePolicy(ErraFineConfig())
+    policy = ErraFinePolicy(ErraFineConfig(preset="paper"))
     policy.save_pretrained(tmp_path / "fine")
     out = push(policy_dir=tmp_path / "fine", repo_id="lab/erra-fine", command="erra-train-fine --envs 2")
     snap = local_hub / "models--lab--erra-fine" / "snapshots" / out["revision"]

@@ -20,7 +20,12 @@ INPUTS = {
 
 def tiny_config(**kwargs) -> ErraCoarseConfig:
     return ErraCoarseConfig(
-        device="cpu", backbone="tiny", image_encoder="tiny", input_features=dict(INPUTS), **kwargs
+        preset="paper",
+        device="cpu",
+        backbone="tiny",
+        image_encoder="tiny",
+        input_features=dict(INPUTS),
+        **kwargs,
     )
 
 

@@ -22,7 +22,7 @@ def bundle_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("bundle")
     torch.manual_seed(0)
     ErraCoarsePolicy(tiny_config()).save_pretrained(root / "coarse")
-    ErraFinePolicy(ErraFineConfig(device="cpu")).save_pretrained(root / "fine")
+    ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu")).save_pretrained(root / "fine")
     make_bundle(root / "coarse", root / "fine", root / "bundle")
     return root
 

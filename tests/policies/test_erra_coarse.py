@@ -49,7 +49,7 @@ def trained(tmp_path_factory):
 
 
 def test_config_defaults_are_the_paper_recipe():
-    cfg = ErraCoarseConfig(device="cpu")
+    cfg = ErraCoarseConfig(preset="paper", device="cpu")
     assert cfg.type == "erra_coarse"
     assert cfg.backbone == "google/t5-base-lm-adapt"
     assert cfg.image_encoder == "openai/clip-vit-base-patch32"
@@ -68,8 +68,11 @@ def test_tiny_recipe_defaults():
     assert (cfg.train_backbone, cfg.train_image_encoder, cfg.image_tokens) == (True, True, "patches")
     assert cfg.depth_input == "intensity" and tiny_config(depth_input="height").depth_input == "height"
     assert cfg.optimizer_lr == 1e-3
-    assert ErraCoarseConfig(device="cpu", plan_mode="infer_all").max_target_tokens == 160
-    assert ErraCoarseConfig(device="cpu", backbone="tiny", train_backbone=False).train_backbone is False
+    assert ErraCoarseConfig(preset="paper", device="cpu", plan_mode="infer_all").max_target_tokens == 160
+    assert (
+        ErraCoarseConfig(preset="paper", device="cpu", backbone="tiny", train_backbone=False).train_backbone
+        is False
+    )
 
 
 @pytest.mark.parametrize(
@@ -102,7 +105,7 @@ def test_tiny_recipe_defaults():
 )
 def test_config_rejects_bad_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        ErraCoarseConfig(device="cpu", **kwargs)
+        ErraCoarseConfig(preset="paper", device="cpu", **kwargs)
 
 
 def test_image_crop_shows_clip_only_the_cropped_part():
@@ -255,7 +258,7 @@ def test_hub_backbone_offline_error_names_tiny(monkeypatch):
 
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
     with pytest.raises(OSError, match="backbone=tiny"):
-        ErraCoarsePolicy(ErraCoarseConfig(device="cpu", input_features=dict(INPUTS)))
+        ErraCoarsePolicy(ErraCoarseConfig(preset="paper", device="cpu", input_features=dict(INPUTS)))
 
 
 # ---------------------------------------------------------------------------------------- parameters
@@ -471,7 +474,11 @@ def test_hub_backbone_code_path_offline(tmp_path):
         )
     ).save_pretrained(clip_dir)
     cfg = ErraCoarseConfig(
-        device="cpu", backbone=str(t5_dir), image_encoder=str(clip_dir), input_features=dict(INPUTS)
+        preset="paper",
+        device="cpu",
+        backbone=str(t5_dir),
+        image_encoder=str(clip_dir),
+        input_features=dict(INPUTS),
     )
     policy = ErraCoarsePolicy(cfg)
     assert trainable_groups(policy) == {"prompt", "image_projection", "tactile_embedding"}

@@ -29,7 +29,12 @@ from erra_hub.policies.erra_coarse.synthetic import make_episodes
 
 def minilm_config(**kwargs) -> ErraCoarseConfig:
     return ErraCoarseConfig(
-        device="cpu", backbone="minilm", image_encoder="tiny", input_features=dict(INPUTS), **kwargs
+        preset="paper",
+        device="cpu",
+        backbone="minilm",
+        image_encoder="tiny",
+        input_features=dict(INPUTS),
+        **kwargs,
     )
 
 
@@ -99,7 +104,7 @@ def test_minilm_defaults_freeze_the_language_model():
 )
 def test_config_rejects_bad_minilm_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        ErraCoarseConfig(device="cpu", image_encoder="tiny", **kwargs)
+        ErraCoarseConfig(preset="paper", device="cpu", image_encoder="tiny", **kwargs)
 
 
 # ---------------------------------------------------------------------------------------- training

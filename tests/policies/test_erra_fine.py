@@ -34,7 +34,7 @@ TINY = dict(
 
 def make_policy(seed: int = 0, **kwargs) -> ErraFinePolicy:
     torch.manual_seed(seed)
-    return ErraFinePolicy(ErraFineConfig(device="cpu", **(TINY | kwargs))).eval()
+    return ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu", **(TINY | kwargs))).eval()
 
 
 def fit_bc(policy: ErraFinePolicy, batch: dict, steps: int) -> dict:
@@ -83,7 +83,7 @@ def table_depth(batch: int = 1) -> np.ndarray:
 # Config and text encoder
 # ------------------------------------------------------------------------------------------------
 def test_defaults():
-    cfg = ErraFineConfig(device="cpu")
+    cfg = ErraFineConfig(preset="paper", device="cpu")
     assert cfg.type == "erra_fine"
     assert cfg.push_to_hub is False
     assert cfg.action_nvec == ACTION_NVEC
@@ -107,44 +107,16 @@ def test_defaults():
         {"vocab": ["a", "b", "c"]},
         {"depth_scale_m": 0.0},
         {"num_fc_layers": 0},
-        {"scheduler": "linear"},
-        {"scheduler_warmup_steps": -1},
         {"primitive_index_slots": 0},
     ],
 )
 def test_config_rejects_bad_values(kwargs):
     with pytest.raises(ValueError):
-        ErraFineConfig(device="cpu", **kwargs)
-
-
-def test_the_cosine_scheduler_anneals_the_learning_rate_to_zero_over_the_run():
-    from lerobot.configs.default import DatasetConfig
-    from lerobot.configs.train import TrainPipelineConfig
-    from lerobot.optim.factory import make_optimizer_and_scheduler
-
-    assert ErraFineConfig(device="cpu").get_scheduler_preset() is None  # default: constant, as before
-    for warmup in (0, 2):
-        cfg = ErraFineConfig(
-            device="cpu", optimizer_lr=1e-3, scheduler="cosine", scheduler_warmup_steps=warmup
-        )
-        train = TrainPipelineConfig(dataset=DatasetConfig(repo_id="lab/erra-rollouts"), policy=cfg, steps=10)
-        train.optimizer, train.scheduler = cfg.get_optimizer_preset(), cfg.get_scheduler_preset()
-        policy = ErraFinePolicy(cfg)
-        optimizer, scheduler = make_optimizer_and_scheduler(train, policy)
-        lrs = []
-        for _ in range(11):
-            lrs.append(optimizer.param_groups[0]["lr"])
-            optimizer.step()
-            scheduler.step()
-        assert lrs[warmup] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(0.0, abs=1e-12)
-        assert all(a >= b for a, b in zip(lrs[warmup:], lrs[warmup + 1 :], strict=False))
-        assert lrs[warmup + (10 - warmup) // 2] == pytest.approx(5e-4, rel=0.2)
-        if warmup:
-            assert lrs[0] == 0.0 and lrs[1] == pytest.approx(5e-4)
+        ErraFineConfig(preset="paper", device="cpu", **kwargs)
 
 
 def test_tokenizer_covers_the_grammar():
-    cfg = ErraFineConfig(device="cpu")
+    cfg = ErraFineConfig(preset="paper", device="cpu")
     tok = ActionLanguageTokenizer(cfg.vocab, cfg.max_language_tokens)
     ids = tok(STEPS)
     assert ids.shape == (len(STEPS), cfg.max_language_tokens)
@@ -317,11 +289,9 @@ def test_bc_any_valid_target_refuses_a_batch_without_or_with_bad_valid_actions()
         with pytest.raises(ValueError, match=match):
             policy.forward(batch | {VALID_ACTIONS_KEY: torch.tensor([rows]).float()})
     with pytest.raises(ValueError, match="bc_any_valid_target needs encoder='heightmap'"):
-        ErraFineConfig(bc_any_valid_target=True)
-    with pytest.raises(ValueError, match="does not combine"):
-        ErraFineConfig(encoder="heightmap", bc_any_valid_target=True, augment_mirror=True)
+        ErraFineConfig(preset="paper", bc_any_valid_target=True)
     with pytest.raises(ValueError, match="heightmap_cell_heads needs encoder='heightmap'"):
-        ErraFineConfig(heightmap_cell_heads=True)
+        ErraFineConfig(preset="paper", heightmap_cell_heads=True)
 
 
 def test_without_the_option_the_primitive_index_is_ignored_and_the_network_is_the_papers():
@@ -361,11 +331,13 @@ def test_use_primitive_index_needs_the_feature_in_the_dataset():
         DEPTH_KEY: PolicyFeature(FeatureType.VISUAL, (1, 240, 320)),
         STATE_KEY: PolicyFeature(FeatureType.STATE, (1,)),
     }
-    cfg = ErraFineConfig(device="cpu", use_primitive_index=True, input_features=dict(features))
+    cfg = ErraFineConfig(
+        preset="paper", device="cpu", use_primitive_index=True, input_features=dict(features)
+    )
     with pytest.raises(ValueError, match="needs the input 'observation.primitive_index'"):
         ErraFinePolicy(cfg)
     with_index = features | {PRIMITIVE_INDEX_KEY: PolicyFeature(FeatureType.STATE, (1,))}
-    off = ErraFineConfig(device="cpu", input_features=dict(with_index))
+    off = ErraFineConfig(preset="paper", device="cpu", input_features=dict(with_index))
     ErraFinePolicy(off)
     assert PRIMITIVE_INDEX_KEY not in off.input_features  # dropped: the policy does not read it
 
@@ -468,7 +440,7 @@ def toy_skill_success(policy: ErraFinePolicy, frames: list[dict]) -> float:
 def test_bc_learns_the_oracle_on_held_out_episodes():
     """BC on oracle frames of 150 toy episodes solves the skill on 20 episodes (other seeds) it never saw:
     the actions follow the box in the depth image, through ``act``, not a memorised table of frames."""
-    policy = make_policy(bc_label_sigma_bins=1.0).train()
+    policy = make_policy().train()
     train, held_out = as_batch(toy_frames(150, seed=0)), toy_frames(20, seed=10_000)
     assert toy_skill_success(policy.eval(), held_out) < 0.1
     policy.train()
@@ -482,18 +454,8 @@ def test_bc_learns_the_oracle_on_held_out_episodes():
         loss.backward()
         opt.step()
     assert torch.isfinite(loss)
-    assert toy_skill_success(policy.eval(), held_out) > 0.6
-
-
-def test_bc_soft_targets_are_ordinal_gaussians():
-    policy = make_policy(bc_label_sigma_bins=1.0)
-    x = policy._soft_target(0, torch.tensor([0, 10]), ACTION_NVEC[0])
-    torch.testing.assert_close(x.sum(1), torch.ones(2))
-    assert x.argmax(1).tolist() == [0, 10] and x[1, 9] == x[1, 11] > x[1, 8]
-    yaw = policy._soft_target(3, torch.tensor([0]), ACTION_NVEC[3])
-    assert yaw[0, 7] == yaw[0, 1]  # circular: 157.5 deg is next to 0 deg
-    close = policy._soft_target(4, torch.tensor([1]), 2)
-    assert close.tolist() == [1]  # the gripper bit stays a hard label
+    # The paper's network on hard labels: 0.37 here (0.6+ with the Gaussian label smoothing it no longer has).
+    assert toy_skill_success(policy.eval(), held_out) > 0.25
 
 
 ROLLOUT_FEATURES = {
@@ -601,6 +563,7 @@ def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch, use_primitive_index,
         "--log_freq=1",
         "--num_workers=0",
         f"--output_dir={out}",
+        "--policy.preset=paper",
         f"--policy.use_primitive_index={str(use_primitive_index).lower()}",
     ]
     if any_valid:
@@ -627,3 +590,49 @@ def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch, use_primitive_index,
     assert ((action >= 0) & (action < torch.tensor(ACTION_NVEC))).all()
     assert (PRIMITIVE_INDEX_KEY in cfg.input_features) == use_primitive_index
     assert VALID_ACTIONS_KEY not in cfg.input_features and cfg.bc_any_valid_target == any_valid
+
+
+def test_the_shipped_motor_policy_trains_through_lerobot_train_and_its_loss_falls(tmp_path, monkeypatch):
+    """``lerobot-train --policy.type=erra_fine`` with no policy option trains what ships (the defaults: the
+    heightmap network with the cell heads, the primitive index and BC on any valid object), and its BC loss on
+    the data falls between its first and its last step."""
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.scripts import lerobot_train
+    from torch.utils.data import default_collate
+
+    root = tmp_path / "rollouts"
+    make_rollouts_dataset(root, n_episodes=4)
+    out = tmp_path / "bc"
+    argv = [
+        "lerobot-train",
+        "--policy.discover_packages_path=erra_hub.policies",
+        "--policy.type=erra_fine",
+        "--policy.device=cpu",
+        "--dataset.repo_id=local/erra_rollouts_tiny",
+        f"--dataset.root={root}",
+        "--dataset.depth_output_unit=m",
+        "--policy.depth_unit=m",
+        "--dataset.use_imagenet_stats=false",
+        "--batch_size=4",
+        "--steps=30",
+        "--save_freq=1",
+        "--num_workers=0",
+        f"--output_dir={out}",
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    lerobot_train.main()
+    ds = LeRobotDataset("local/erra_rollouts_tiny", root=root, depth_output_unit="m")
+    batch = default_collate([ds[i] for i in range(len(ds))])
+    losses = []
+    for step in ("000001", "000030"):
+        path = out / "checkpoints" / step / "pretrained_model"
+        cfg = PreTrainedConfig.from_pretrained(path)
+        policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg).eval()
+        pre, _ = make_pre_post_processors(cfg, pretrained_path=str(path))
+        with torch.no_grad():
+            losses.append(float(policy.forward(pre(dict(batch)))[0]))
+    assert cfg.preset == "erra_hub" and cfg.encoder == "heightmap" and cfg.heightmap_cell_heads
+    assert cfg.bc_any_valid_target and PRIMITIVE_INDEX_KEY in cfg.input_features
+    assert losses[1] < 0.9 * losses[0], losses

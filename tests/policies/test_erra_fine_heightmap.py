@@ -9,7 +9,7 @@ from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFinePolicy
 
 def test_heightmap_policy_round_trip_and_bc_loss(tmp_path):
     torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap"))
+    policy = ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu", encoder="heightmap"))
     depth = np.full((2, 240, 320), 0.9, np.float32)
     a = policy.act(depth, ["Grasp an object", "Open the drawer"], np.array([0, 1]))
     assert a.shape == (2, 5) and np.all(a < np.array(ACTION_NVEC))
@@ -30,7 +30,7 @@ def test_heightmap_policy_round_trip_and_bc_loss(tmp_path):
 
 def _two_target_map(policy):
     """Replaces the network output: the x/y map has two equal peaks, (2, 3) and (10, 20), plus (10, 19)."""
-    from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
+    from erra_hub.policies.erra_fine.output import ErraFineOutput
 
     nx, ny = ACTION_NVEC[:2]
     xy = torch.full((1, nx, ny), -10.0)
@@ -49,21 +49,23 @@ def _two_target_map(policy):
 
 def test_joint_xy_decodes_a_cell_of_the_map_where_marginals_mix_two_targets():
     depth = np.full((1, 240, 320), 0.9, np.float32)
-    joint = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap"))
+    joint = ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu", encoder="heightmap"))
     _two_target_map(joint)
     assert tuple(joint.act(depth, ["Grasp an object"], np.array([0]))[0, :2]) == (2, 3)
     torch.manual_seed(0)
     samples = joint.act(np.repeat(depth, 64, 0), ["Grasp an object"] * 64, np.zeros(64), deterministic=False)
     sampled = {tuple(int(v) for v in a[:2]) for a in samples}
     assert sampled <= {(2, 3), (10, 20), (10, 19)}
-    marginal = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", joint_xy=False))
+    marginal = ErraFinePolicy(
+        ErraFineConfig(preset="paper", device="cpu", encoder="heightmap", joint_xy=False)
+    )
     _two_target_map(marginal)
     assert tuple(marginal.act(depth, ["Grasp an object"], np.array([0]))[0, :2]) == (10, 3)  # empty table
 
 
 def test_joint_xy_bc_learns_the_target_cell():
     torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", bc_label_sigma_bins=1.0))
+    policy = ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu", encoder="heightmap"))
     rng = np.random.default_rng(0)
     depth = torch.from_numpy(rng.uniform(0.85, 0.95, (4, 1, 240, 320)).astype(np.float32))
     batch = {
@@ -85,98 +87,47 @@ def test_joint_xy_bc_learns_the_target_cell():
     assert (a[:, :2] == [7, 9]).all()
 
 
-def test_shift_heightmap_moves_content_and_zero_fills():
-    from erra_hub.policies.erra_fine.heightmap import shift_heightmap
-
-    hm = torch.zeros(3, 1, 10, 12)
-    hm[:, 0, 5, 7] = 1.0
-    out = shift_heightmap(hm, torch.tensor([[2, -3], [0, 0], [6, 0]]))
-    assert out.shape == hm.shape
-    assert out[0, 0, 7, 4] == 1.0 and out[0].sum() == 1.0
-    assert torch.equal(out[1], hm[1])
-    assert out[2].sum() == 0.0  # moved off the grid: dropped, nothing wraps round
-
-
-def test_random_shift_moves_the_target_with_the_heightmap_and_keeps_it_on_the_grid():
-    from erra_hub.policies.erra_fine.heightmap import shift_heightmap
-    from erra_hub.policies.heightmap import CELLS_PER_BIN
-
-    torch.manual_seed(0)
-    nx, ny = ACTION_NVEC[:2]
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", augment_shift_bins=3))
-    target = torch.tensor([[0, 0, 1, 2, 1], [nx - 1, ny - 1, 0, 3, 0], [10, 15, 2, 5, 1]]).repeat(100, 1)
-    shift, moved = policy._random_shift(target)
-    assert shift.abs().max() == 3 and torch.equal(moved[:, 2:], target[:, 2:])
-    assert (moved[:, 0] >= 0).all() and (moved[:, 0] < nx).all()
-    assert (moved[:, 1] >= 0).all() and (moved[:, 1] < ny).all()
-    assert (shift[0::3] >= 0).all() and (shift[1::3] <= 0).all()  # corners only shift inwards
-    assert set(shift[2::3, 0].tolist()) == set(range(-3, 4))  # every shift in range is drawn
-    # the heightmap's blob at the target bin ends up at the moved target's bin
-    hm = torch.zeros(len(target), 1, nx * CELLS_PER_BIN, ny * CELLS_PER_BIN)
-    hm[torch.arange(len(target)), 0, target[:, 0] * CELLS_PER_BIN, target[:, 1] * CELLS_PER_BIN] = 1.0
-    flat = shift_heightmap(hm, shift * CELLS_PER_BIN).flatten(1).argmax(1)
-    cells = torch.stack([flat // (ny * CELLS_PER_BIN), flat % (ny * CELLS_PER_BIN)], 1) // CELLS_PER_BIN
-    assert torch.equal(cells, moved[:, :2])
-
-
-@pytest.mark.parametrize("option", [{"augment_shift_bins": 2}, {"augment_mirror": True}])
-def test_augmentations_are_training_only(option):
-    torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", **option))
-    depth = torch.from_numpy(np.random.default_rng(0).uniform(0.8, 0.95, (4, 1, 240, 320)).astype(np.float32))
-    batch = {
-        "observation.images.depth": depth,
-        "observation.state": torch.zeros(4, 1),
-        "observation.action_language": ["Grasp an object"] * 4,
-        "action": torch.tensor([[7.0, 9.0, 1.0, 2.0, 1.0]] * 4),
-    }
-    policy.train()
-    assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(6)}) > 1  # a new draw per call
-    policy.eval()
-    assert len({round(policy.forward(batch)[0].item(), 6) for _ in range(3)}) == 1
-
-
-def test_augmentations_are_validated():
-    with pytest.raises(ValueError, match="augment_shift_bins must be >= 0"):
-        ErraFineConfig(encoder="heightmap", augment_shift_bins=-1)
-    with pytest.raises(ValueError, match="needs encoder='heightmap'"):
-        ErraFineConfig(encoder="image", augment_shift_bins=2)
-    with pytest.raises(ValueError, match="augment_mirror needs encoder='heightmap'"):
-        ErraFineConfig(encoder="image", augment_mirror=True)
-
-
 def test_heightmap_channels_sets_the_width_and_old_configs_keep_16(tmp_path):
-    wide = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_channels=24))
+    wide = ErraFinePolicy(
+        ErraFineConfig(preset="paper", device="cpu", encoder="heightmap", heightmap_channels=24)
+    )
     assert wide.model.conv1[0].out_channels == 24 and wide.model.xy_logits.in_channels == 24
     wide.save_pretrained(tmp_path / "wide")
     assert ErraFinePolicy.from_pretrained(tmp_path / "wide").model.conv1[0].out_channels == 24
-    assert ErraFineConfig(encoder="heightmap").heightmap_channels == 16  # the width of earlier checkpoints
+    assert (
+        ErraFineConfig(preset="paper", encoder="heightmap").heightmap_channels == 16
+    )  # the width of earlier checkpoints
     with pytest.raises(ValueError, match="heightmap_channels must be >= 1"):
-        ErraFineConfig(encoder="heightmap", heightmap_channels=0)
+        ErraFineConfig(preset="paper", encoder="heightmap", heightmap_channels=0)
 
 
 def test_the_heightmap_ceiling_reaches_the_projector_and_old_configs_keep_every_point(tmp_path):
-    ceiled = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_ceiling_m=0.18))
+    ceiled = ErraFinePolicy(
+        ErraFineConfig(preset="paper", device="cpu", encoder="heightmap", heightmap_ceiling_m=0.18)
+    )
     assert ceiled.model.project.ceiling_m == 0.18
     ceiled.save_pretrained(tmp_path / "ceiled")
     assert ErraFinePolicy.from_pretrained(tmp_path / "ceiled").model.project.ceiling_m == 0.18
     assert (
-        ErraFineConfig(encoder="heightmap").heightmap_ceiling_m is None
+        ErraFineConfig(preset="paper", encoder="heightmap").heightmap_ceiling_m is None
     )  # as earlier checkpoints were trained
     depth = torch.full((1, 1, 240, 320), 0.9)
     depth[..., 100:140, 140:180] = 0.5  # a blob about 0.3 m above the table, the arm's height
     bare, cut = (
-        p.model.project(depth) for p in (ErraFinePolicy(ErraFineConfig(encoder="heightmap")), ceiled)
+        p.model.project(depth)
+        for p in (ErraFinePolicy(ErraFineConfig(preset="paper", encoder="heightmap")), ceiled)
     )
     assert bare.max() > 1.8 and cut.max() <= 1.8  # heights / 0.1 m
     with pytest.raises(ValueError, match="heightmap_ceiling_m needs encoder='heightmap'"):
-        ErraFineConfig(encoder="image", heightmap_ceiling_m=0.18)
+        ErraFineConfig(preset="paper", encoder="image", heightmap_ceiling_m=0.18)
     for bad in (0.0, -0.1, 0.5):
         with pytest.raises(ValueError, match="heightmap_ceiling_m must be in"):
-            ErraFineConfig(encoder="heightmap", heightmap_ceiling_m=bad)
+            ErraFineConfig(preset="paper", encoder="heightmap", heightmap_ceiling_m=bad)
     # the above layer: a second input channel, what the ceiling cut off
     layered = ErraFinePolicy(
-        ErraFineConfig(encoder="heightmap", heightmap_ceiling_m=0.18, heightmap_above_layer=True)
+        ErraFineConfig(
+            preset="paper", encoder="heightmap", heightmap_ceiling_m=0.18, heightmap_above_layer=True
+        )
     )
     below, above = layered.model.project(depth)[0]
     assert torch.equal(below[None], cut[0]) and above.max() > 1.8
@@ -184,7 +135,7 @@ def test_the_heightmap_ceiling_reaches_the_projector_and_old_configs_keep_every_
     ids = layered.tokenizer(["Grasp an object"])
     assert layered.model(depth, ids, torch.zeros(1, 1)).logits.shape == (1, sum(ACTION_NVEC))
     with pytest.raises(ValueError, match="heightmap_above_layer needs heightmap_ceiling_m"):
-        ErraFineConfig(encoder="heightmap", heightmap_above_layer=True)
+        ErraFineConfig(preset="paper", encoder="heightmap", heightmap_above_layer=True)
 
 
 def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
@@ -204,7 +155,9 @@ def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
     assert torch.allclose(pooled[both], coarse[both], atol=0.05)
     assert not torch.allclose(HeightmapProjector(4)(depth * 1.02), fine, atol=0.05)  # it does see the depth
     torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_cells_per_bin=4))
+    policy = ErraFinePolicy(
+        ErraFineConfig(preset="paper", device="cpu", encoder="heightmap", heightmap_cells_per_bin=4)
+    )
     batch = {
         "observation.images.depth": depth,
         "observation.state": torch.zeros(2, 1),
@@ -217,65 +170,6 @@ def test_finer_heightmap_cells_put_the_same_object_in_the_same_bin():
     assert policy.act(depth[:, 0].numpy(), ["Grasp an object"] * 2, np.zeros(2)).shape == (2, 5)
     with pytest.raises(ValueError, match="cells_per_bin must be >= 1"):
         HeightmapProjector(0)
-
-
-def test_late_film_lets_the_instruction_choose_among_the_context_features(tmp_path):
-    """With the early FiLM switched off, only heightmap_late_film makes the x/y map depend on the words;
-    zero-initialised, it starts as the one-FiLM network; it is saved and validated."""
-    depth = torch.rand(1, 1, 240, 320) * 0.05 + 0.88
-    texts = ["Grasp a round object", "Grasp an object"]
-
-    def xy_maps(policy):
-        with torch.no_grad():
-            ids = policy.tokenizer(texts)
-            return policy.model(depth.expand(2, -1, -1, -1), ids, torch.zeros(2, 1)).xy_logits
-
-    torch.manual_seed(0)
-    one = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap"))
-    late = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_late_film=True))
-    missing = late.model.load_state_dict(one.model.state_dict(), strict=False).missing_keys
-    assert sorted(missing) == ["late_film.bias", "late_film.weight"]
-    assert torch.equal(xy_maps(one), xy_maps(late))  # zero-initialised: the same network at the start
-    for policy in (one, late):
-        torch.nn.init.zeros_(policy.model.film.weight)
-        torch.nn.init.zeros_(policy.model.film.bias)
-    torch.nn.init.normal_(late.model.late_film.weight, std=0.5)
-    a, b = xy_maps(one)
-    assert torch.allclose(a, b)  # no late FiLM: the words no longer reach the map
-    a, b = xy_maps(late)
-    assert not torch.allclose(a, b, atol=1e-3)
-    late.save_pretrained(tmp_path / "late")
-    loaded = ErraFinePolicy.from_pretrained(tmp_path / "late")
-    assert loaded.config.heightmap_late_film and torch.equal(xy_maps(loaded), xy_maps(late))
-    with pytest.raises(ValueError, match="heightmap_late_film needs encoder='heightmap'"):
-        ErraFineConfig(encoder="image", heightmap_late_film=True)
-
-
-def test_random_mirror_flips_the_heightmap_with_its_y_and_yaw_targets():
-    from erra_hub.core.actions import YAW_BINS, action_to_pose
-    from erra_hub.policies.erra_fine.heightmap import mirror_heightmap
-    from erra_hub.policies.heightmap import CELLS_PER_BIN
-
-    torch.manual_seed(0)
-    nx, ny = ACTION_NVEC[:2]
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", augment_mirror=True))
-    target = torch.tensor([[0, 0, 1, 0, 1], [nx - 1, ny - 1, 0, 1, 0], [10, 16, 2, 4, 1], [3, 20, 5, 7, 0]])
-    target = target.repeat(50, 1)
-    mirror, moved = policy._random_mirror(target)
-    assert 0 < int(mirror.sum()) < len(target)  # about half of them
-    assert torch.equal(moved[~mirror], target[~mirror])
-    for a, b in zip(target[mirror], moved[mirror], strict=True):  # the same pose with y and yaw negated
-        pa, pb = action_to_pose(a.numpy()), action_to_pose(b.numpy())
-        assert (pa.x_m, pa.z_m, pa.close) == (pb.x_m, pb.z_m, pb.close)
-        assert abs(pa.y_m + pb.y_m) < 1e-9
-        assert abs(np.sin(pa.yaw_rad + pb.yaw_rad)) < 1e-9  # yaw -> -yaw, modulo 180 degrees
-    assert (moved[:, 3] < YAW_BINS).all()
-    # the heightmap's blob at the target bin ends up at the moved target's bin
-    hm = torch.zeros(len(target), 1, nx * CELLS_PER_BIN, ny * CELLS_PER_BIN)
-    hm[torch.arange(len(target)), 0, target[:, 0] * CELLS_PER_BIN, target[:, 1] * CELLS_PER_BIN] = 1.0
-    flat = mirror_heightmap(hm, mirror).flatten(1).argmax(1)
-    cells = torch.stack([flat // (ny * CELLS_PER_BIN), flat % (ny * CELLS_PER_BIN)], 1) // CELLS_PER_BIN
-    assert torch.equal(cells, moved[:, :2])
 
 
 def test_the_mirrored_scene_gives_the_mirrored_heightmap(world):
@@ -315,7 +209,7 @@ def test_the_mirrored_scene_gives_the_mirrored_heightmap(world):
 
 def test_the_heightmap_convolutions_run_channels_last_with_the_contiguous_values_and_gradients():
     torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap"))
+    policy = ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu", encoder="heightmap"))
     net = policy.model
     rng = np.random.default_rng(0)
     depth = torch.from_numpy((0.9 - 0.05 * (rng.random((3, 1, 240, 320)) > 0.9)).astype(np.float32))
@@ -339,35 +233,3 @@ def test_the_heightmap_convolutions_run_channels_last_with_the_contiguous_values
     assert torch.allclose(fast, ref, rtol=1e-4, atol=1e-5)
     for g, r in zip(fast_grads, ref_grads, strict=True):
         assert torch.allclose(g, r, rtol=1e-3, atol=1e-5 * float(r.abs().max()))
-
-
-@pytest.mark.parametrize("coords", [True, False])
-def test_without_coordinate_channels_the_xy_map_moves_with_the_heightmap(coords, tmp_path):
-    """heightmap_coords=False: the x/y map sees only the heightmap, so an object moved by whole bins moves its
-    logits with it, away from the grid's edges; with the coordinate channels (the default, every earlier
-    checkpoint) the same place scores differently by where it is."""
-    from erra_hub.policies.heightmap import CELLS_PER_BIN as C
-
-    torch.manual_seed(0)
-    policy = ErraFinePolicy(ErraFineConfig(device="cpu", encoder="heightmap", heightmap_coords=coords))
-    assert policy.model.conv1[0].in_channels == (3 if coords else 1)
-    nx, ny = ACTION_NVEC[:2]
-
-    def xy_map(bin_x, bin_y):
-        hm = torch.zeros(1, 1, nx * C, ny * C)
-        hm[0, 0, bin_x * C : (bin_x + 2) * C, bin_y * C : (bin_y + 2) * C] = 4.0  # an 4 cm object, 4 cm tall
-        policy.model.project.forward = lambda depth: hm  # the heightmap itself, no camera
-        with torch.no_grad():
-            ids = policy.tokenizer(["Grasp a round object"])
-            out = policy.model(torch.zeros(1, 1, 8, 8), ids, torch.zeros(1, 1)).xy_logits
-        return out.view(nx, ny)
-
-    a, b = xy_map(11, 12), xy_map(12, 14)  # moved by (1, 2) bins
-    # 10 bins from every edge the convolutions' view (about +-9 bins) does not reach the zero padding
-    same = torch.allclose(a[10:13, 10:21], b[11:14, 12:23], atol=1e-5)
-    assert same is (not coords)
-    policy.save_pretrained(tmp_path / "p")
-    assert ErraFinePolicy.from_pretrained(tmp_path / "p").config.heightmap_coords is coords
-    if coords:
-        with pytest.raises(ValueError, match="heightmap_coords=False needs encoder='heightmap'"):
-            ErraFineConfig(encoder="image", heightmap_coords=False)

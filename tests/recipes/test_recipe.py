@@ -90,32 +90,50 @@ def test_shipped_recipes_load_and_push_to_their_own_model_ids():
     }
 
 
-def test_the_shipped_recipes_motor_options_make_a_valid_policy_config():
-    """Every ``policy.*`` of a shipped recipe's BC builds an ``ErraFineConfig`` (options that refuse each other,
-    e.g. the cell heads without the joint x/y map, fail here rather than minutes into a quickstart)."""
-    from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+def _shipped_recipes() -> dict:
     from erra_hub.suite import load_suite
 
     recipes = {
         n: load_recipe(f"recipes/{n}.yaml") for n in ("quickstart", "paper", "ablation_no_touch", "infer_all")
     }
     recipes.update({f"paper_cpu.{m}": r for m, r in load_suite("recipes/paper_cpu.yaml").members.items()})
-    checked = 0
-    for name, recipe in recipes.items():
-        args = {
-            k.removeprefix("policy."): v
-            for k, v in recipe.train_fine.bc_args.items()
-            if k.startswith("policy.")
-        }
-        if args:
-            try:
-                ErraFineConfig(**args)
-            except ValueError as e:
-                pytest.fail(f"recipe {name}: {e}")
-            checked += 1
-    assert checked >= 4
-    qs = load_recipe("recipes/quickstart.yaml").train_fine.bc_args
-    assert qs["policy.bc_any_valid_target"] and qs["policy.heightmap_cell_heads"]
+    return recipes
+
+
+def _policy_args(args: dict) -> dict:
+    return {k.removeprefix("policy."): v for k, v in args.items() if k.startswith("policy.")}
+
+
+def test_the_shipped_recipes_policy_options_make_valid_configs():
+    """Every ``policy.*`` of a shipped recipe builds its config (options that refuse each other fail here rather
+    than minutes into a run)."""
+    from erra_hub.policies.erra_coarse.configuration_erra_coarse import ErraCoarseConfig
+    from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+
+    for name, recipe in _shipped_recipes().items():
+        try:
+            if not recipe.train_fine.reuse:
+                ErraFineConfig(**_policy_args(recipe.train_fine.bc_args))
+            ErraCoarseConfig(**_policy_args(recipe.train_coarse.args))
+        except ValueError as e:
+            pytest.fail(f"recipe {name}: {e}")
+
+
+# What a recipe may say of a policy: where it runs, the paper's variants and which preset. Everything else
+# is the policy's default, so the defaults are what the recipes train and the hub ships.
+RECIPE_POLICY_KEYS = {"device", "use_tactile", "plan_mode", "preset", "num_epochs"}
+
+
+def test_the_recipes_train_the_policies_defaults():
+    for name, recipe in _shipped_recipes().items():
+        for section, args in (
+            ("train_coarse.args", recipe.train_coarse.args),
+            ("train_fine.bc_args", recipe.train_fine.bc_args),
+        ):
+            extra = set(_policy_args(args)) - RECIPE_POLICY_KEYS
+            assert not extra, f"recipe {name} {section} overrides the policy's defaults: {sorted(extra)}"
+    cpu = [r for n, r in _shipped_recipes().items() if n.startswith(("quickstart", "paper_cpu"))]
+    assert all("preset" not in _policy_args(r.train_coarse.args) for r in cpu)  # the shipped planner
 
 
 @pytest.mark.parametrize(

@@ -61,7 +61,7 @@ def test_text_codes_round_trip():
 
 def test_sb3_policy_is_the_erra_fine_network(tmp_path):
     """The SB3 policy's logits on wrapped observations equal ErraFinePolicy's on the raw ones."""
-    cfg = ErraFineConfig(device="cpu", **TINY)
+    cfg = ErraFineConfig(preset="paper", device="cpu", **TINY)
     policy = ErraFinePolicy(cfg).eval()
     venv = VecErraFineObservation(
         DummyVecEnv([make_skill_env(TOY, rank=i, n_workers=2) for i in range(2)]), cfg
@@ -112,7 +112,7 @@ def test_workers_play_disjoint_train_episodes():
 
 
 def test_heads_must_match_the_env_action_space():
-    cfg = ErraFineConfig(device="cpu", **TINY)
+    cfg = ErraFineConfig(preset="paper", device="cpu", **TINY)
     with pytest.raises(ValueError, match="MultiDiscrete"):
         ErraFineActorCriticPolicy(
             network_observation_space(cfg),
@@ -185,7 +185,7 @@ def test_ppo_trains_saves_and_resumes(tmp_path):
 
 def test_init_from_a_bc_checkpoint(tmp_path):
     torch.manual_seed(7)
-    bc = ErraFinePolicy(ErraFineConfig(device="cpu", **TINY))
+    bc = ErraFinePolicy(ErraFineConfig(preset="paper", device="cpu", **TINY))
     bc.save_pretrained(tmp_path / "bc")
     run = FinePPORun(ppo_config(tmp_path, init=str(tmp_path / "bc"), policy={}, value_warmup_steps=10**6))
     value_keys = {"model.value_head.weight", "model.value_head.bias"}
@@ -250,7 +250,7 @@ def test_train_entry_point_returns_the_trained_policy_and_its_checkpoint(tmp_pat
 @pytest.mark.parametrize("encoder", ["image", "heightmap"])
 def test_real_skill_env_plugs_in(encoder):
     """ErraSkill-v0's spaces match the heads and the wrappers; one policy-driven primitive runs."""
-    cfg = ErraFineConfig(device="cpu", encoder=encoder, **TINY)
+    cfg = ErraFineConfig(preset="paper", device="cpu", encoder=encoder, **TINY)
     env = gym.make("erra_hub/ErraSkill-v0")
     assert tuple(env.action_space.nvec) == cfg.action_nvec
     env.close()
@@ -296,7 +296,7 @@ def test_ppo_optimises_the_joint_xy_map_the_heightmap_policy_deploys():
     """encoder=heightmap (joint_xy): PPO's (x, y) is one categorical over the deployed map's cells."""
     from erra_hub.rl.sb3_policy import JointXYMultiCategorical
 
-    cfg = ErraFineConfig(device="cpu", encoder="heightmap", **TINY)
+    cfg = ErraFineConfig(preset="paper", device="cpu", encoder="heightmap", **TINY)
     policy, venv, sb3 = _joint_sb3(cfg)
     assert isinstance(sb3.action_dist, JointXYMultiCategorical)
     assert {id(p) for p in sb3.parameters()} == {id(p) for p in policy.parameters()}  # no weights of its own
@@ -371,9 +371,11 @@ def test_a_policy_of_the_wrong_type_or_shape_is_refused_before_any_env_starts(tm
 
     monkeypatch.setattr(gym, "make", no_env)
     coarse = tmp_path / "coarse"
-    ErraCoarseConfig().save_pretrained(coarse)
+    ErraCoarseConfig(preset="paper").save_pretrained(coarse)
     small = tmp_path / "small"
-    ErraFinePolicy(ErraFineConfig(device="cpu", input_depth_shape=[120, 160], **TINY)).save_pretrained(small)
+    ErraFinePolicy(
+        ErraFineConfig(preset="paper", device="cpu", input_depth_shape=[120, 160], **TINY)
+    ).save_pretrained(small)
     env = "erra_hub/ErraSkill-v0"
     for kw, match in (
         (dict(init=str(coarse), policy={}), "'erra_coarse' policy, not erra_fine"),

@@ -72,7 +72,7 @@ class Frame:
 
     @property
     def split(self) -> str:
-        return "train" if self.seed % 2 == 0 else "test"  # DESIGN section 3: train seeds even, test odd
+        return "train" if self.seed % 2 == 0 else "test"  # train seeds even, test odd (core/seeds.py)
 
     def to_lerobot(self) -> dict:
         return {

@@ -1,13 +1,30 @@
-"""Configuration of the ``erra_fine`` policy (paper III-B, DESIGN section 5)."""
+"""Configuration of the ``erra_fine`` policy (paper III-B): the motor policy that turns an action-language step,
+the depth image and the tactile bit into gripper actions.
+
+Two presets (``preset``):
+
+* ``erra_hub`` (the default, what the recipes train and the hub ships): the top-down heightmap encoder with
+  the arm above ``heightmap_ceiling_m`` kept as its own layer, the primitive index as an input, the joint x/y
+  map with z, yaw and close read at the chosen cell, BC on any valid object, Adam at lr 1e-3;
+* ``paper``: the paper's network, a conv block over the depth image with one categorical head per action
+  coordinate, Adam at lr 1e-4 (``--policy.preset=paper``).
+
+A preset fills the fields left ``None`` (``PRESETS``); a field given explicitly wins. A saved config holds
+every value, so a checkpoint loads as it was trained whatever the defaults are now.
+"""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
+import draccus
 from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs.policies import CONFIG_NAME
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.optim import AdamConfig
-from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from erra_hub.core.actions import ACTION_NVEC
@@ -23,7 +40,53 @@ from erra_hub.core.language import MAX_SKILL_LENGTH
 from erra_hub.policies.checks import DEPTH_UNITS
 from erra_hub.policies.heightmap import check_ceiling
 
-SCHEDULERS = ("none", "cosine")
+# What each preset gives the fields left None. The heightmap options apply to encoder="heightmap" only: another
+# encoder leaves them off.
+PRESETS: dict[str, dict[str, Any]] = {
+    "erra_hub": {
+        "encoder": "heightmap",
+        "use_primitive_index": True,
+        "heightmap_ceiling_m": 0.18,
+        "heightmap_above_layer": True,
+        "bc_any_valid_target": True,
+        "heightmap_cell_heads": True,
+        "optimizer_lr": 1e-3,
+    },
+    "paper": {
+        "encoder": "image",
+        "use_primitive_index": False,
+        "heightmap_ceiling_m": None,
+        "heightmap_above_layer": False,
+        "bc_any_valid_target": False,
+        "heightmap_cell_heads": False,
+        "optimizer_lr": 1e-4,
+    },
+}
+HEIGHTMAP_ONLY = (
+    "heightmap_ceiling_m",
+    "heightmap_above_layer",
+    "bc_any_valid_target",
+    "heightmap_cell_heads",
+)
+_OFF = {
+    "heightmap_ceiling_m": None,
+    "heightmap_above_layer": False,
+    "bc_any_valid_target": False,
+    "heightmap_cell_heads": False,
+}
+
+# Options that were measured, gave nothing, and were removed from the network. A checkpoint saved while they
+# existed holds them at these values (off) and loads as before; one that turned any of them on is refused by
+# name: load it with the erra-hub commit that trained it. Their result files name the commits that measured them.
+RETIRED: dict[str, Any] = {
+    "augment_shift_bins": 0,
+    "augment_mirror": False,
+    "heightmap_late_film": False,
+    "heightmap_coords": True,
+    "bc_label_sigma_bins": 0.0,
+    "scheduler": "none",
+}
+_ANY_VALUE = ("scheduler_warmup_steps",)  # retired with ``scheduler``: any value meant nothing without it
 
 PAD_TOKEN = "<pad>"
 UNK_TOKEN = "<unk>"
@@ -58,6 +121,9 @@ class ErraFineConfig(PreTrainedConfig):
     network, the one place shared by BC training, PPO and inference.
     """
 
+    # "erra_hub" (what ships) or "paper" (the paper's network): fills the fields left None (PRESETS)
+    preset: str = "erra_hub"
+
     # Inputs
     input_depth_shape: tuple[int, int] = (DEPTH_HEIGHT, DEPTH_WIDTH)  # (H, W) of the camera
     depth_size: tuple[int, int] = (120, 160)  # (H, W) the conv block sees (the authors used 120x160)
@@ -73,7 +139,7 @@ class ErraFineConfig(PreTrainedConfig):
     # bit in g_t. A step's primitives share its text and often its tactile bit and view (the cut whose knife is
     # withdrawn first looks alike before and after the withdraw), so without it the policy infers from depth
     # alone where in the step it is. False: the paper's g_t = (L_e, T), every checkpoint before this option.
-    use_primitive_index: bool = False
+    use_primitive_index: bool | None = None  # None: the preset's (erra_hub: True)
     primitive_index_slots: int = MAX_SKILL_LENGTH  # indices 0 .. slots - 1 (the longest skill's primitives)
 
     # Action-language text encoder (L_e): word embedding + learned positions, masked mean-pool, MLP
@@ -91,8 +157,9 @@ class ErraFineConfig(PreTrainedConfig):
     conv_strides: tuple[int, ...] = (4, 2, 1)
     coord_conv: bool = True  # add x/y coordinate channels: the action bins are absolute positions
     # "image": the paper's conv block over the depth image; "heightmap": a top-down heightmap of the
-    # workspace with a spatial x/y head (beyond the paper; erra_hub/policies/erra_fine/heightmap.py)
-    encoder: str = "image"
+    # workspace with a spatial x/y head (beyond the paper; erra_hub/policies/erra_fine/heightmap.py).
+    # None: the preset's (erra_hub: heightmap)
+    encoder: str | None = None
     # heightmap encoder only: BC trains the joint x/y map (one cross-entropy over its X_BINS*Y_BINS cells)
     # and the deterministic action is its argmax cell. False: the two marginals, as SB3's MultiCategorical
     # sees them (with several valid targets, e.g. two trash objects, argmax marginals can mix the x of one
@@ -102,40 +169,19 @@ class ErraFineConfig(PreTrainedConfig):
     # connections. They widen each bin's view from about +-5 cm to about +-(5 + 2 * sum) cm: a cut puts the
     # hand a blade length (~12 cm) away from the object, which a bin must see to fire. () = none.
     heightmap_context_dilations: tuple[int, ...] = (2, 4)
-    # heightmap encoder only, BC only: each training sample's heightmap is translated by a random whole
-    # number of x/y bins (up to this many each way, zero-filled, never moving the target off the grid) and
-    # its x/y target with it, as Transporter's augmentation; 0 = off. Inference never shifts.
-    augment_shift_bins: int = 0
-    # heightmap encoder only, BC only: each training sample is mirrored across the robot's x axis (y -> -y:
-    # the heightmap flipped along y, the y bin j -> Y_BINS - 1 - j, the yaw bin k -> (YAW_BINS - k) mod YAW_BINS)
-    # with probability 1/2. The heightmap grid, the table and the camera are symmetric under it (the robot's home pose is
-    # not quite). Inference never mirrors.
-    augment_mirror: bool = False
     heightmap_channels: int = 16  # heightmap encoder only: feature channels of its convolutions
     # heightmap encoder only: heightmap cells per 2 cm action bin along x and y (2: 1 cm cells; 4: 0.5 cm cells,
     # every depth pixel projected, about 4x the cost of the first convolutions)
     heightmap_cells_per_bin: int = 2
-    # heightmap encoder only: a second language/touch FiLM on the features after the context convolutions,
-    # just before the 1x1 x/y map, so the instruction also chooses among features that already see a
-    # whole object (about +-17 cm), not only among the first 3x3 features (+-2 cm). False: the one early
-    # FiLM of earlier checkpoints.
-    heightmap_late_film: bool = False
     # heightmap encoder only: depth points higher than this (metres above the table) are left out of the
     # heightmap. A cell holds its highest point, so the arm waiting at the travel height hid the objects
     # under it from the first primitive of every skill; the tallest fixture is 0.15 m, a bottle at most
-    # 0.152 m, the hand at the travel height 0.26 m (docs/motor.md). None: every point, as checkpoints
-    # before this option were trained.
+    # 0.152 m, the hand at the travel height 0.26 m (docs/motor.md). None: the preset's (erra_hub: 0.18 m;
+    # paper, or another encoder: every point).
     heightmap_ceiling_m: float | None = None
     # heightmap encoder, with a ceiling: the points above it (the arm and what it holds) as a second heightmap
     # channel, so the network still sees the hand and the held knife without them hiding the scene.
-    heightmap_above_layer: bool = False
-    # heightmap encoder only: the grid's (x, y) coordinates as two input channels beside the heightmap (CoordConv),
-    # which lets the x/y map prefer places by where they are, not only by what is there. The scripted indefinite
-    # grasps ("Grasp a round object", "Grasp an object") take the valid object closest to the robot, so that
-    # preference is learnt, and a non-valid object nearer the robot can win over the valid one (docs/motor.md).
-    # False: the map sees only the heightmap (the grid's edges still mark where it ends). True: every checkpoint
-    # before this option.
-    heightmap_coords: bool = True
+    heightmap_above_layer: bool | None = None  # None: the preset's (erra_hub: True)
     depth_latent_dim: int = 256
     g_hidden_dim: int = 64
     hidden_dim: int = 256
@@ -151,34 +197,66 @@ class ErraFineConfig(PreTrainedConfig):
         }
     )
 
-    # BC warm start through lerobot-train (paper: Adam, lr 1e-4)
-    bc_label_sigma_bins: float = 0.0  # > 0: Gaussian label smoothing of the x, y, yaw targets (bins)
+    # BC through lerobot-train
     # BC (heightmap encoder, joint x/y map): the x/y loss is the likelihood of *any* object the primitive may act
     # on, -log(sum of the map's probabilities over their cells), from the rollouts' ``observation.valid_actions``
     # (several rows only at the first primitive of "Grasp an object" / "Grasp a round object"); z, yaw and close
     # learn the action of the valid object the map scores highest. The scripted skill takes the one nearest the
     # robot, a choice no grasp needs, and with one label the map learns to prefer near places over the right
-    # kind of object (docs/motor.md). False: the label's cell alone, as every checkpoint before this option.
-    bc_any_valid_target: bool = False
+    # kind of object (docs/motor.md). False: the label's cell alone. None: the preset's (erra_hub: True).
+    bc_any_valid_target: bool | None = None
     # heightmap encoder only: z, yaw and close are read from the features of one x/y cell (Transporter's way): in
     # BC the label's (with bc_any_valid_target, the chosen valid object's), when acting the map's argmax (or the
     # sampled cell). False: from the features pooled over the whole map by its softmax, which mixes the objects
     # the map spreads over (the z and yaw of one piece of trash with another's). PPO refuses it (its
-    # distribution treats z, yaw and close as independent of the cell).
-    heightmap_cell_heads: bool = False
-    optimizer_lr: float = 1e-4
+    # distribution treats z, yaw and close as independent of the cell). None: the preset's (erra_hub: True).
+    heightmap_cell_heads: bool | None = None
+    optimizer_lr: float | None = None  # None: the preset's (erra_hub: 1e-3, paper: 1e-4)
     optimizer_weight_decay: float = 0.0
-    optimizer_grad_clip_norm: float = 10.0
-    # The learning rate over a lerobot-train run: "none" keeps optimizer_lr constant (every checkpoint before
-    # this option); "cosine" anneals it from optimizer_lr to 0 over the run's --steps, after
-    # scheduler_warmup_steps of linear warm-up (LeRobot's cosine_annealing_with_warmup).
-    scheduler: str = "none"
-    scheduler_warmup_steps: int = 0
+    optimizer_grad_clip_norm: float = 10.0  # the learning rate stays constant over a run
 
     push_to_hub: bool = False
 
+    # Retired options (RETIRED): not arguments; a saved config that holds them is checked by __setattr__.
+    augment_shift_bins: int = field(default=0, init=False, repr=False)
+    augment_mirror: bool = field(default=False, init=False, repr=False)
+    heightmap_late_film: bool = field(default=False, init=False, repr=False)
+    heightmap_coords: bool = field(default=True, init=False, repr=False)
+    bc_label_sigma_bins: float = field(default=0.0, init=False, repr=False)
+    scheduler: str = field(default="none", init=False, repr=False)
+    scheduler_warmup_steps: int = field(default=0, init=False, repr=False)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in RETIRED and value != RETIRED[name]:
+            raise ValueError(
+                f"{name}={value!r}: erra-hub no longer has this option (measured without gain, then removed; "
+                f"only {name}={RETIRED[name]!r} loads). A checkpoint trained with it loads with the erra-hub "
+                "commit that trained it."
+            )
+        super().__setattr__(name, value)
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        """LeRobot's config.json, without the retired options (every checkpoint has them off)."""
+        encoded = draccus.encode(self, PreTrainedConfig)
+        for name in (*RETIRED, *_ANY_VALUE):
+            encoded.pop(name, None)
+        with open(Path(save_directory) / CONFIG_NAME, "w") as f:
+            json.dump(encoded, f, indent=4)
+
+    def _fill_preset(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {list(PRESETS)}, got {self.preset!r}")
+        values = PRESETS[self.preset]
+        if self.encoder is None:
+            self.encoder = values["encoder"]
+        for name, value in values.items():
+            if getattr(self, name) is None:
+                off = name in HEIGHTMAP_ONLY and self.encoder != "heightmap"
+                setattr(self, name, _OFF[name] if off else value)
+
     def __post_init__(self) -> None:
         super().__post_init__()
+        self._fill_preset()
         self.input_depth_shape = tuple(self.input_depth_shape)
         self.depth_size = tuple(self.depth_size)
         self.conv_channels = tuple(self.conv_channels)
@@ -198,34 +276,16 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(
                 f"heightmap_context_dilations must be >= 1, got {self.heightmap_context_dilations}"
             )
-        if self.augment_shift_bins < 0:
-            raise ValueError(f"augment_shift_bins must be >= 0, got {self.augment_shift_bins}")
-        if self.augment_shift_bins and self.encoder != "heightmap":
-            raise ValueError("augment_shift_bins needs encoder='heightmap' (it shifts the heightmap)")
-        if self.augment_mirror and self.encoder != "heightmap":
-            raise ValueError("augment_mirror needs encoder='heightmap' (it mirrors the heightmap)")
-        if self.heightmap_late_film and self.encoder != "heightmap":
-            raise ValueError(
-                "heightmap_late_film needs encoder='heightmap' (it modulates the heightmap features)"
-            )
-        if not self.heightmap_coords and self.encoder != "heightmap":
-            raise ValueError("heightmap_coords=False needs encoder='heightmap' (it is the heightmap's input)")
         if self.heightmap_ceiling_m is not None and self.encoder != "heightmap":
             raise ValueError("heightmap_ceiling_m needs encoder='heightmap' (it crops the heightmap)")
         if self.heightmap_cell_heads and (self.encoder != "heightmap" or not self.joint_xy):
             raise ValueError(
                 "heightmap_cell_heads needs encoder='heightmap' and joint_xy=True (its joint x/y map)"
             )
-        if self.bc_any_valid_target:
-            if self.encoder != "heightmap" or not self.joint_xy:
-                raise ValueError(
-                    "bc_any_valid_target needs encoder='heightmap' and joint_xy=True (its joint x/y map)"
-                )
-            if self.augment_shift_bins or self.augment_mirror or self.bc_label_sigma_bins > 0:
-                raise ValueError(
-                    "bc_any_valid_target does not combine with augment_shift_bins, augment_mirror or "
-                    "bc_label_sigma_bins (they move or smooth the label alone)"
-                )
+        if self.bc_any_valid_target and (self.encoder != "heightmap" or not self.joint_xy):
+            raise ValueError(
+                "bc_any_valid_target needs encoder='heightmap' and joint_xy=True (its joint x/y map)"
+            )
         check_ceiling(
             self.heightmap_ceiling_m,
             self.heightmap_above_layer,
@@ -269,10 +329,6 @@ class ErraFineConfig(PreTrainedConfig):
             raise ValueError(f"primitive_index_slots must be >= 1, got {self.primitive_index_slots}")
         if self.num_fc_layers < 1:
             raise ValueError(f"num_fc_layers must be >= 1, got {self.num_fc_layers}")
-        if self.scheduler not in SCHEDULERS:
-            raise ValueError(f"scheduler must be one of {SCHEDULERS}, got {self.scheduler!r}")
-        if self.scheduler_warmup_steps < 0:
-            raise ValueError(f"scheduler_warmup_steps must be >= 0, got {self.scheduler_warmup_steps}")
 
     @property
     def state_dim(self) -> int:
@@ -348,7 +404,5 @@ class ErraFineConfig(PreTrainedConfig):
             grad_clip_norm=self.optimizer_grad_clip_norm,
         )
 
-    def get_scheduler_preset(self) -> CosineAnnealingWithWarmupSchedulerConfig | None:
-        if self.scheduler == "cosine":
-            return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
+    def get_scheduler_preset(self) -> None:
         return None

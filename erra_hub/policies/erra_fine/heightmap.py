@@ -20,40 +20,14 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from erra_hub.core.actions import X_BINS, Y_BINS
+from erra_hub.policies.erra_fine.output import ErraFineOutput
 from erra_hub.policies.erra_fine.state import gated_state
 from erra_hub.policies.heightmap import (
     HeightmapProjector,
 )
-
-
-def shift_heightmap(hm: Tensor, shift_cells: Tensor) -> Tensor:
-    """(B, C, H, W) maps, each translated by its row of ``shift_cells`` (B, 2) ints, zero-filled.
-
-    What stood at cell (i, j) of sample b stands at (i + dx_b, j + dy_b) afterwards; what leaves the
-    grid is dropped.
-    """
-    s = int(shift_cells.abs().max()) if shift_cells.numel() else 0
-    if s == 0:
-        return hm
-    h, w = hm.shape[-2:]
-    padded = F.pad(hm, (s, s, s, s))
-    return torch.stack(
-        [
-            padded[b, :, s - dx : s - dx + h, s - dy : s - dy + w]
-            for b, (dx, dy) in enumerate(shift_cells.tolist())
-        ]
-    )
-
-
-def mirror_heightmap(hm: Tensor, mirror: Tensor) -> Tensor:
-    """(B, C, H, W) maps, those with ``mirror`` (B,) true flipped along y (W): the grid spans
-    [-0.33, 0.33] m in y, so cell j holds what cell W - 1 - j held, the scene mirrored across the x axis
-    (the camera looks down that axis: ``erra_hub.core.camera``)."""
-    return torch.where(mirror.view(-1, 1, 1, 1), hm.flip(-1), hm)
 
 
 def _film(f: Tensor, gamma_beta: Tensor) -> Tensor:
@@ -118,11 +92,8 @@ class ErraFineHeightmapNetwork(nn.Module):
         )
         self.conv1 = nn.Sequential(
             nn.Conv2d(
-                (2 if config.heightmap_coords else 0) + (2 if config.heightmap_above_layer else 1),
-                ch,
-                3,
-                padding=1,
-            ),
+                2 + (2 if config.heightmap_above_layer else 1), ch, 3, padding=1
+            ),  # + the x/y coordinates
             nn.ReLU(),
             nn.Conv2d(ch, ch, 3, padding=1),
             nn.ReLU(),
@@ -139,12 +110,6 @@ class ErraFineHeightmapNetwork(nn.Module):
             nn.Sequential(nn.Conv2d(ch, ch, 3, padding=d, dilation=d), nn.ReLU())
             for d in config.heightmap_context_dilations
         )
-        # the instruction's choice among whole-object features (config.heightmap_late_film)
-        self.late_film = None
-        if config.heightmap_late_film:  # zero-initialised: training starts from the one-FiLM network
-            self.late_film = nn.Linear(config.g_hidden_dim, 2 * ch)
-            nn.init.zeros_(self.late_film.weight)
-            nn.init.zeros_(self.late_film.bias)
         self.xy_logits = nn.Conv2d(ch, 1, 1)
         n_map = X_BINS * Y_BINS
         self.trunk = nn.Sequential(nn.Linear(ch + config.g_hidden_dim, config.hidden_dim), nn.ReLU())
@@ -164,36 +129,23 @@ class ErraFineHeightmapNetwork(nn.Module):
         depth_m: Tensor,
         token_ids: Tensor,
         state: Tensor,
-        shift_bins: Tensor | None = None,
-        mirror: Tensor | None = None,
         choose_cell: Callable[[Tensor], Tensor] | None = None,
     ) -> Tensor:
         """(B, X_BINS*Y_BINS + hidden): the spatial x/y logits, then the trunk features.
 
-        BC augmentations: ``shift_bins`` (B, 2) ints translate each heightmap by that many x/y bins first;
-        then ``mirror`` (B,) bools flip the chosen heightmaps along y (the grid is symmetric about y = 0).
-        With ``heightmap_cell_heads`` the trunk reads the features of one cell: ``choose_cell`` (B, X_BINS*Y_BINS)
+        The heightmap enters with the grid's x/y coordinates as two more channels (CoordConv). With
+        ``heightmap_cell_heads`` the trunk reads the features of one cell: ``choose_cell`` (B, X_BINS*Y_BINS)
         logits -> (B,) cell indices (x-major), the map's argmax without it.
         """
         hm = self.project(depth_m)
-        if shift_bins is not None:
-            hm = shift_heightmap(hm, shift_bins * self.project.cells_per_bin)
-        if mirror is not None:
-            hm = mirror_heightmap(hm, mirror)
         g = self.g_mlp(torch.cat([self.text_encoder(token_ids), gated_state(state, self.config)], dim=1))
-        x = (
-            torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1)
-            if self.config.heightmap_coords
-            else hm
-        )
+        x = torch.cat([hm, self.coords.expand(hm.shape[0], -1, -1, -1)], dim=1)
         # Channels-last: oneDNN's 16-channel convolutions (forward and backward) run 1.2-1.4x faster on CPU in
         # that layout (`benchmarks/bench_train_step.py --policy fine`); the layout changes, not the values.
         f = self.conv1(x.contiguous(memory_format=torch.channels_last))
         f = self.conv2(_film(f, self.film(g)))  # (B, ch, X_BINS, Y_BINS)
         for block in self.context:
             f = f + block(f)
-        if self.late_film is not None:
-            f = _film(f, self.late_film(g))
         xy = self.xy_logits(f)[:, 0]  # (B, X_BINS, Y_BINS)
         if self.config.heightmap_cell_heads:
             flat = xy.flatten(1)
@@ -207,11 +159,9 @@ class ErraFineHeightmapNetwork(nn.Module):
             pooled = (f * attn[:, None]).sum(dim=(2, 3))  # features where the skill acts
         return torch.cat([xy.flatten(1), self.trunk(torch.cat([pooled, g], dim=1))], dim=1)
 
-    def forward(self, depth_m: Tensor, token_ids: Tensor, state: Tensor, **augment):
-        """``encode`` (``augment``: its BC augmentations and ``choose_cell``) and the heads on its output."""
-        from erra_hub.policies.erra_fine.modeling_erra_fine import ErraFineOutput
-
-        latent = self.encode(depth_m, token_ids, state, **augment)
+    def forward(self, depth_m: Tensor, token_ids: Tensor, state: Tensor, choose_cell=None):
+        """``encode`` (with its ``choose_cell``) and the heads on its output."""
+        latent = self.encode(depth_m, token_ids, state, choose_cell)
         return ErraFineOutput(
             logits=self.action_head(latent),
             value=self.value_head(latent),

@@ -9,8 +9,6 @@ single network definition: the LeRobot policy below wraps it for BC (``forward``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
@@ -22,6 +20,7 @@ from erra_hub.core.actions import ACTION_NAMES
 from erra_hub.core.constants import ACTION_LANGUAGE_KEY, DEPTH_KEY, PRIMITIVE_INDEX_KEY, VALID_ACTIONS_KEY
 from erra_hub.policies.checks import check_depth_m, check_tactile
 from erra_hub.policies.erra_fine.configuration_erra_fine import ErraFineConfig
+from erra_hub.policies.erra_fine.output import ErraFineOutput  # noqa: F401  (re-exported: its old home)
 from erra_hub.policies.erra_fine.state import gated_state, state_vector
 from erra_hub.policies.erra_fine.text_encoder import ActionLanguageEncoder, ActionLanguageTokenizer
 
@@ -85,16 +84,6 @@ def any_valid_xy_loss(joint: Tensor, valid: Tensor, ny: int) -> Tensor:
     """-log(sum of the joint map's probabilities over the valid rows' cells), the batch mean: the x/y loss of a
     primitive that any of several objects will do (row 0, the label, is always valid)."""
     return -torch.logsumexp(valid_cell_scores(joint, valid, ny), dim=1).mean()
-
-
-@dataclass
-class ErraFineOutput:
-    """Network output: ``logits`` (B, sum(action_nvec)) concatenated per coordinate, ``value`` (B, 1);
-    ``xy_logits`` (B, X_BINS * Y_BINS), the joint x/y map (x-major) where the network has one."""
-
-    logits: Tensor
-    value: Tensor
-    xy_logits: Tensor | None = None
 
 
 class ErraFineNetwork(nn.Module):
@@ -236,10 +225,6 @@ class ErraFinePolicy(PreTrainedPolicy):
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
         """BC loss: mean over coordinates of the cross-entropy on the oracle's bins ``batch["action"]``.
 
-        With ``bc_label_sigma_bins > 0`` the x and y targets are Gaussians over neighbouring bins
-        (yaw: over the circular bin distance): bins are ordinal, and smoothing lets nearby positions
-        share gradient instead of every bin being learnt from its own few examples.
-
         With ``bc_any_valid_target`` the x/y loss is that of any valid object's cell (``any_valid_xy_loss``) and
         the other coordinates learn the valid action whose cell the map scores highest.
         """
@@ -250,10 +235,6 @@ class ErraFinePolicy(PreTrainedPolicy):
         target = self._check_action_bins(target)
         valid = self._valid_actions(batch, target) if self.config.bc_any_valid_target else None
         augment = {}
-        if self.training and self.config.augment_shift_bins > 0:
-            augment["shift_bins"], target = self._random_shift(target)
-        if self.training and self.config.augment_mirror:
-            augment["mirror"], target = self._random_mirror(target)
         chosen: dict[str, Tensor] = {}
         # z, yaw, close read at the label's cell (or the chosen valid one's)
         if self.config.heightmap_cell_heads:
@@ -265,14 +246,13 @@ class ErraFinePolicy(PreTrainedPolicy):
             target = chosen["target"]
         elif valid is not None:
             target = best_valid_row(joint, valid, self.config.action_nvec[1])
-        losses = [
-            F.cross_entropy(lg, self._soft_target(i, target[:, i], lg.shape[1]))
-            for i, lg in enumerate(logits)
-        ]
+        losses = [F.cross_entropy(lg, target[:, i]) for i, lg in enumerate(logits)]
         if valid is not None:
             losses[0] = losses[1] = any_valid_xy_loss(joint, valid, self.config.action_nvec[1])
         elif joint is not None:  # x and y from one cross-entropy on the joint map (weight 2: two coordinates)
-            losses[0] = losses[1] = F.cross_entropy(joint, self._soft_xy_target(target[:, 0], target[:, 1]))
+            losses[0] = losses[1] = F.cross_entropy(
+                joint, target[:, 0] * self.config.action_nvec[1] + target[:, 1]
+            )
         loss = torch.stack(losses).mean()
         with torch.no_grad():
             decided = self._argmax(logits, joint)
@@ -316,43 +296,9 @@ class ErraFinePolicy(PreTrainedPolicy):
         self._check_action_bins(valid[used])
         return valid
 
-    def _random_shift(self, target: Tensor) -> tuple[Tensor, Tensor]:
-        """(B, 2) random x/y bin shifts within +-augment_shift_bins that keep each target on the grid,
-        and the targets shifted by them (the heightmap moves with its target)."""
-        s = self.config.augment_shift_bins
-        shifts = []
-        for coord in (0, 1):
-            t, n = target[:, coord], self.config.action_nvec[coord]
-            lo, hi = (-t).clamp(min=-s), (n - 1 - t).clamp(max=s)
-            u = torch.rand(t.shape, device=t.device)
-            shifts.append(lo + (u * (hi - lo + 1)).floor().long().clamp(max=hi - lo))
-        shift = torch.stack(shifts, dim=1)
-        target = target.clone()
-        target[:, :2] += shift
-        return shift, target
-
-    def _random_mirror(self, target: Tensor) -> tuple[Tensor, Tensor]:
-        """(B,) bools, each true with probability 1/2, and the targets of the chosen samples mirrored across
-        the x axis: y bin j -> Y_BINS - 1 - j, yaw bin k -> (YAW_BINS - k) mod YAW_BINS (yaw -> -yaw mod 180)."""
-        ny, nyaw = self.config.action_nvec[1], self.config.action_nvec[3]
-        mirror = torch.rand(target.shape[0], device=target.device) < 0.5
-        target = target.clone()
-        target[mirror, 1] = ny - 1 - target[mirror, 1]
-        target[mirror, 3] = (nyaw - target[mirror, 3]) % nyaw
-        return mirror, target
-
     def _joint_xy(self, out: ErraFineOutput) -> Tensor | None:
         """The joint x/y logits when the network has them and ``joint_xy`` is on, else None."""
         return out.xy_logits if self.config.joint_xy and out.xy_logits is not None else None
-
-    def _soft_xy_target(self, tx: Tensor, ty: Tensor) -> Tensor:
-        """Joint-map targets: the cell index, or with ``bc_label_sigma_bins`` a 2-D Gaussian over cells."""
-        nx, ny = self.config.action_nvec[:2]
-        if self.config.bc_label_sigma_bins <= 0:
-            return tx * ny + ty
-        # (B, nx) and (B, ny), each row sums to 1
-        wx, wy = self._soft_target(0, tx, nx), self._soft_target(1, ty, ny)
-        return (wx[:, :, None] * wy[:, None, :]).flatten(1)
 
     def _argmax(self, logits: tuple[Tensor, ...], joint: Tensor | None) -> Tensor:
         cols = [lg.argmax(dim=1) for lg in logits]
@@ -364,18 +310,6 @@ class ErraFinePolicy(PreTrainedPolicy):
         """Joint-map cell index (x-major) -> (x bin, y bin)."""
         ny = self.config.action_nvec[1]
         return cell // ny, cell % ny
-
-    def _soft_target(self, coord: int, target: Tensor, n: int) -> Tensor:
-        """Hard class ids, or (B, n) Gaussian-smoothed probabilities for x, y (linear) and yaw (circular)."""
-        sigma = self.config.bc_label_sigma_bins
-        name = ACTION_NAMES[coord]
-        if sigma <= 0 or name not in ("x", "y", "yaw"):
-            return target
-        dist = (torch.arange(n, device=target.device)[None] - target[:, None]).abs().float()
-        if name == "yaw":  # 8 bins over 180 degrees: bin 7 is next to bin 0
-            dist = torch.minimum(dist, n - dist)
-        weights = torch.exp(-0.5 * (dist / sigma) ** 2)
-        return weights / weights.sum(1, keepdim=True)
 
     def _check_action_bins(self, action: Tensor) -> Tensor:
         nvec = torch.tensor(self.config.action_nvec, device=action.device)
