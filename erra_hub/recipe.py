@@ -419,7 +419,17 @@ class RecipeRunner:
         )
 
     def _run(self, cmd: list[str], log: Path, env: dict | None = None) -> None:
-        run_logged(cmd, log, env)
+        from erra_hub.datasets.cache import CACHE_ENV
+
+        # The Arrow copies `datasets` makes while the command reads a dataset live in the run's folder, one
+        # folder per command (what a killed one left behind is removed when it runs again), never in
+        # ~/.cache/huggingface/datasets.
+        cache = self.out / ".datasets-cache" / log.stem
+        shutil.rmtree(cache, ignore_errors=True)
+        try:
+            run_logged(cmd, log, {CACHE_ENV: str(cache), **(env or {})})
+        finally:
+            shutil.rmtree(cache, ignore_errors=True)
 
     def _lerobot_train(self, cmd: list[str], out: Path, log: Path, key: str) -> None:
         """Runs a ``lerobot-train`` command (or ``erra-train-coarse``) into ``out``, resuming an interrupted run.
@@ -689,6 +699,7 @@ class RecipeRunner:
         """Runs the chosen stages; returns the report stage's summary (None when it did not run)."""
         chosen = chosen_stages(start, stop)
         self.out.mkdir(parents=True, exist_ok=True)
+        self.check_resources(chosen, 2 if self.r.parallel_training else 1)
         (self.out / "recipe.json").write_text(json.dumps(asdict(self.r), indent=2))
         from rich.console import Console
 
@@ -730,6 +741,20 @@ class RecipeRunner:
         if "report" in chosen:
             console.print_json(json.dumps(result))
         return result
+
+    def check_resources(
+        self, chosen: tuple[str, ...], trainings_at_once: int, runners: list | None = None
+    ) -> None:
+        """Prints the disk and memory the chosen stages still need and refuses to start without them."""
+        from erra_hub.resources import check_resources, run_needs
+        from erra_hub.tasks import resolve_task_ids
+
+        runners = runners or [self]
+        g = self.r.generate
+        episodes = g.episodes_per_task * len(resolve_task_ids(g.tasks))
+        generate = "generate" in chosen and not self.is_done("generate")
+        train = any(s in chosen and not r.is_done(s) for r in runners for s in ("train_coarse", "train_fine"))
+        print(check_resources(self.out, run_needs(episodes, generate, trainings_at_once, train)), flush=True)
 
     def _timed(self, stage: str):
         t0, started = time.perf_counter(), time.time()

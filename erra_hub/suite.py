@@ -232,6 +232,8 @@ class SuiteRunner:
         if partial:  # the tables need every member: the run without --member writes them
             chosen = tuple(s for s in chosen if s != "report")
         self.out.mkdir(parents=True, exist_ok=True)
+        runners = [self.members[m] for m in self.selected]
+        self.data.check_resources(chosen, self.s.parallel_jobs, runners)
         suite_json = {**asdict(self.s), "members": {m: asdict(r) for m, r in self.s.members.items()}}
         (self.out / "suite.json").write_text(json.dumps(suite_json, indent=2))
         for runner in self.members.values():

@@ -22,6 +22,7 @@ import warnings
 from pathlib import Path
 
 from erra_hub.core.constants import SEED_KEY, TASK_ID_KEY
+from erra_hub.datasets.cache import owned_datasets_cache
 from erra_hub.datasets.cards import write_card
 from erra_hub.datasets.features import ROLLOUTS
 from erra_hub.datasets.spec import LEDGER_FILE, GenerationSpec, Layout, Part
@@ -43,21 +44,19 @@ def _datasets_cache(path: Path):
 
     hf_tqdm = importlib.import_module("datasets.utils.tqdm")  # the module (datasets.utils.tqdm is a class)
 
-    old_cache, old_env = datasets.config.HF_DATASETS_CACHE, hf_tqdm.HF_DATASETS_DISABLE_PROGRESS_BARS
+    old_env = hf_tqdm.HF_DATASETS_DISABLE_PROGRESS_BARS
     bars = datasets.is_progress_bar_enabled()
-    datasets.config.HF_DATASETS_CACHE = Path(path)
     # Two datasets bars per part otherwise ("Generating train split", "Map"). Pinned like the
     # HF_DATASETS_DISABLE_PROGRESS_BARS variable would, because LeRobot's SuppressProgressBars re-enables
     # them on exit. LeRobot's own bars (validate, copy) stay.
     datasets.disable_progress_bars()
     hf_tqdm.HF_DATASETS_DISABLE_PROGRESS_BARS = True
     try:
-        with warnings.catch_warnings():
+        with owned_datasets_cache(path), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Cannot enable progress bars")
             yield
     finally:
         hf_tqdm.HF_DATASETS_DISABLE_PROGRESS_BARS = old_env
-        datasets.config.HF_DATASETS_CACHE = old_cache
         if bars:
             datasets.enable_progress_bars()
         shutil.rmtree(path, ignore_errors=True)

@@ -7,7 +7,9 @@ Takes exactly ``lerobot-train``'s flags and runs LeRobot's own ``train()``. Two 
   ``--policy.discover_packages_path=erra_hub.policies`` is not needed (it is still accepted);
 * every frame of the training dataset is decoded once and kept (``erra_hub.datasets.frame_cache``; budget
   ``ERRA_FRAME_CACHE_GB``, default 4 GB, ``0`` = off): the same batches as ``lerobot-train``'s, without
-  decoding each PNG depth image again at every epoch.
+  decoding each PNG depth image again at every epoch;
+* the Arrow copy that ``datasets`` makes of the dataset's parquet files lives in a folder of this run's own
+  (``erra_hub.datasets.cache``), removed when the training ends, not in ``~/.cache/huggingface/datasets``.
 
 The motor policy's behaviour cloning, as the recipes run it::
 
@@ -27,6 +29,7 @@ def run_train(before: Callable | None = None) -> None:
 
     import erra_hub.policies  # noqa: F401  (registers erra_coarse and erra_fine)
     import erra_hub.policies.processing  # noqa: F401  (its steps: a resumed run's saved pre-processor names them)
+    from erra_hub.datasets.cache import owned_datasets_cache
     from erra_hub.datasets.frame_cache import caching_lerobot_train
 
     register_third_party_plugins()
@@ -35,7 +38,7 @@ def run_train(before: Callable | None = None) -> None:
     def _train(cfg: TrainPipelineConfig):
         if before is not None:
             before(cfg)
-        with caching_lerobot_train():
+        with owned_datasets_cache(), caching_lerobot_train():
             return train(cfg)
 
     _train()

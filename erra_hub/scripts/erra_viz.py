@@ -78,14 +78,16 @@ def _logger_kwargs(args: argparse.Namespace) -> dict:
 
 def log_dataset(args: argparse.Namespace) -> str:
     from erra_hub.core.camera import CameraModel
+    from erra_hub.datasets.cache import owned_datasets_cache
     from erra_hub.viz.dataset import load_episode, log_dataset_episode
     from erra_hub.viz.logger import EpisodeLogger
 
     sink = _sink(args)
-    dataset = load_episode(args.repo_id, args.episode_index, root=args.root)
     name = f"{args.repo_id}/episode_{args.episode_index}"
-    with EpisodeLogger.open(name, sink, camera=CameraModel.nominal(), **_logger_kwargs(args)) as logger:
-        out = log_dataset_episode(dataset, logger, source=f"{args.repo_id} episode {args.episode_index}")
+    with owned_datasets_cache():  # the episode's Arrow copy goes with this command
+        dataset = load_episode(args.repo_id, args.episode_index, root=args.root)
+        with EpisodeLogger.open(name, sink, camera=CameraModel.nominal(), **_logger_kwargs(args)) as logger:
+            out = log_dataset_episode(dataset, logger, source=f"{args.repo_id} episode {args.episode_index}")
     return f"{name}: {out.kind}, {out.frames} frames, {out.decisions} decisions"
 
 
