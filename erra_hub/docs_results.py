@@ -119,8 +119,14 @@ def render_paper_block(record: dict) -> str:
     """The README block of a paper record: a caption naming the run, Tab. 2 / Tab. 3, perturbations, claims."""
     report = record["report"]
     caption = f"`{record['command']}` on {record['date']}, {record['machine']}"
+    if record.get("wall_time"):
+        caption += f", {record['wall_time']['seconds'] / 60:.0f} min wall (`/usr/bin/time`)"
     if report.get("total_seconds"):
         caption += f", {report['total_seconds'] / 60:.0f} min of stages"
+    if report.get("budget_s"):
+        caption += (
+            f" (budget {report['budget_s'] / 60:.0f} min: {'met' if report.get('budget_met') else 'MISSED'})"
+        )
     caption += (
         f" (`docs/results/{record['name']}.json`; source: {record['source']}). Ours: rate [95% Wilson "
         "interval] on test seeds; the paper's rows: its Tab. 2 / Tab. 3 (500 trials per task)."
@@ -225,6 +231,59 @@ def replace_block(text: str, name: str, block: str) -> str:
     return f"{head}{start}\n{block}\n{end}{tail}"
 
 
+def trials_of_paper_report(report: dict, suite_dir: Path) -> list[dict]:
+    """Every trial behind a paper report's rows, each with ``row``: the ``member`` or ``member/extra`` label of
+    its evaluation (``report["sources"]`` names them), read from the ledgers under ``suite_dir``."""
+    from erra_hub.eval.runner import done_trials
+
+    rows = []
+    for label in sorted(set(report["sources"].values())):
+        member, _, extra = label.partition("/")
+        out = Path(suite_dir) / member / "eval" / extra if extra else Path(suite_dir) / member / "eval"
+        trials = done_trials(out)
+        if not trials:
+            raise ValueError(f"no trials for row {label!r} under {out}")
+        rows += [{"row": label, **t} for _, t in sorted(trials.items())]
+    return rows
+
+
+def write_trials(path: Path, rows: list[dict]) -> None:
+    """The trials as gzipped JSON lines, byte for byte the same for the same trials (no timestamp)."""
+    import gzip
+
+    tmp = Path(path).with_name(Path(path).name + ".tmp")
+    with open(tmp, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as f:
+        for row in rows:
+            f.write((json.dumps(row, sort_keys=True) + "\n").encode())
+    tmp.replace(path)
+
+
+def read_trials(path: Path) -> list[dict]:
+    import gzip
+
+    with gzip.open(path, "rt") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def wall_time(time_file: Path) -> dict:
+    """The wall time and peak memory of ``/usr/bin/time -v``'s output (``Elapsed (wall clock) time``)."""
+    text = Path(time_file).read_text()
+    found = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([0-9:.]+)", text)
+    if not found:
+        raise ValueError(f"{time_file} holds no /usr/bin/time -v output (no 'Elapsed (wall clock) time')")
+    seconds = 0.0
+    for part in found.group(1).split(":"):
+        seconds = 60 * seconds + float(part)
+    rss = re.search(r"Maximum resident set size \(kbytes\): ([0-9]+)", text)
+    status = re.search(r"Exit status: ([0-9]+)", text)
+    return {
+        "elapsed": found.group(1),
+        "seconds": seconds,
+        "max_rss_kb": int(rss.group(1)) if rss else None,
+        "exit_status": int(status.group(1)) if status else None,
+    }
+
+
 def publish(
     name: str,
     report_path: Path,
@@ -233,24 +292,35 @@ def publish(
     machine: str | None = None,
     readme: Path = README,
     results_dir: Path = RESULTS_DIR,
+    time_file: Path | None = None,
 ) -> Path:
     """Writes ``results_dir/<name>.json`` from a report and rewrites its README table; returns the file.
 
     For an ``erra-eval`` report, ``recipe.json`` and ``summary.json`` are read from the run folder
     (``<out>/eval/report.json`` -> ``<out>``) where ``erra-run`` left them; a suite's paper report carries its
-    own. The README is checked for its markers before anything is written.
+    own, and its trials are written beside it (``<name>_trials.jsonl.gz``, every row's, from the ledgers in
+    the suite's folder) so that every cell can be recomputed. ``time_file``: the run's ``/usr/bin/time -v``
+    output, whose wall time the record and the README carry. The README is checked for its markers before
+    anything is written.
     """
     report_path = Path(report_path)
     if not report_path.is_file():
         raise ValueError(f"no report at {report_path} (run erra-eval or erra-run first)")
     report = json.loads(report_path.read_text())
+    trials = None
     if is_paper_report(report):
         record = paper_record(name, report, command, str(report_path), date, machine)
+        trials = trials_of_paper_report(report, report_path.parent.parent)
+        record["trials_file"] = f"{name}_trials.jsonl.gz"
     else:
         record = _eval_record(name, report, report_path, command, date, machine)
+    if time_file is not None:
+        record["wall_time"] = wall_time(time_file)
     text = replace_block(Path(readme).read_text(), name, render_block(record))
     out = Path(results_dir) / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
+    if trials is not None:
+        write_trials(Path(results_dir) / record["trials_file"], trials)
     out.write_text(json.dumps(record, indent=2) + "\n")
     Path(readme).write_text(text)
     return out
@@ -279,6 +349,34 @@ def _eval_record(
     )
 
 
+def _slot_report(report: dict, slot: str) -> dict:
+    """The row report a ``sources`` slot names (``tab2:erra``, ``tab3:unseen_verb``, ``perturbation:slip/erra``)."""
+    kind, _, key = slot.partition(":")
+    if kind == "perturbation":
+        pert, _, method = key.partition("/")
+        return report["perturbation_reports"][pert][method]
+    return report[kind][key]
+
+
+def trials_mismatches(record: dict, trials: list[dict]) -> list[str]:
+    """Every cell of a paper record recomputed from its trials: what differs (empty when every cell agrees)."""
+    from erra_hub.eval.report import build_report
+
+    report, problems = record["report"], []
+    for slot, label in sorted(report["sources"].items()):
+        rows = [t for t in trials if t["row"] == label]
+        published = _slot_report(report, slot)
+        again = build_report(rows, {})
+        for fam, rates in published["families"].items():
+            for metric in ("plan_success", "task_success", "plan_ci95", "task_ci95"):
+                if again["families"].get(fam, {}).get(metric) != rates.get(metric):
+                    problems.append(
+                        f"{slot} ({label}) {fam} {metric}: {rates.get(metric)} published, "
+                        f"{again['families'].get(fam, {}).get(metric)} from {len(rows)} trials"
+                    )
+    return problems
+
+
 def check(readme: Path = README, results_dir: Path = RESULTS_DIR) -> list[str]:
     """What disagrees between the README and the committed result files (empty when nothing does)."""
     text = Path(readme).read_text()
@@ -296,9 +394,17 @@ def check(readme: Path = README, results_dir: Path = RESULTS_DIR) -> list[str]:
                 f"{readme}: the {record['name']!r} table differs from {path}; "
                 f"rerun `python -m erra_hub.docs_results publish --name {record['name']} ...`"
             )
+        if record.get("trials_file"):
+            trials = Path(results_dir) / record["trials_file"]
+            if not trials.is_file():
+                problems.append(f"{path}: its trials file {trials} is missing")
+            else:
+                problems += [f"{path}: {p}" for p in trials_mismatches(record, read_trials(trials))]
     names = {p.stem for p in files}
     for name in re.findall(r"<!-- results:([a-z0-9_]+):start -->", text):
-        if name not in names:
+        start, end = _markers(name)
+        empty = text.split(start, 1)[1].split(end, 1)[0].strip() == ""
+        if name not in names and not empty:  # an empty block is a place for a result not yet published
             problems.append(
                 f"{readme}: a {name!r} results table without {Path(results_dir) / (name + '.json')}"
             )
@@ -318,13 +424,16 @@ def main(argv: list[str] | None = None) -> int:
     pub.add_argument("--machine", default=None, help="the machine (default: OS, architecture and CPU cores)")
     pub.add_argument("--readme", type=Path, default=README)
     pub.add_argument("--results-dir", type=Path, default=RESULTS_DIR)
+    pub.add_argument("--time-file", type=Path, default=None, help="the run's `/usr/bin/time -v` output")
     chk = sub.add_parser("check", help="exit 1 when README.md and docs/results/ disagree")
     chk.add_argument("--readme", type=Path, default=README)
     chk.add_argument("--results-dir", type=Path, default=RESULTS_DIR)
     a = ap.parse_args(argv)
     if a.cmd == "publish":
         try:
-            out = publish(a.name, a.report, a.command, a.date, a.machine, a.readme, a.results_dir)
+            out = publish(
+                a.name, a.report, a.command, a.date, a.machine, a.readme, a.results_dir, a.time_file
+            )
         except ValueError as e:
             ap.error(str(e))
         print(f"wrote {out} and the {a.name!r} table of {a.readme}")

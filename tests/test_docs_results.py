@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from erra_hub.docs_results import check, main, publish
+from erra_hub.docs_results import check, main, publish, read_trials, write_trials
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,9 +68,11 @@ def test_publish_refuses_a_readme_without_markers_before_writing(tmp_path):
     with pytest.raises(ValueError, match="results:quickstart:start"):
         publish("quickstart", fake_run(tmp_path), "make quickstart", readme=readme, results_dir=results)
     assert not results.exists() and readme.read_text() == "# no markers\n"
-    # A table without its file is a problem too.
+    # A table without its file is a problem too; an empty block is a place for a result not yet published.
     readme.write_text("<!-- results:paper:start -->\n<!-- results:paper:end -->\n")
     results.mkdir()
+    assert check(readme, results) == []
+    readme.write_text("<!-- results:paper:start -->\n| 90% |\n<!-- results:paper:end -->\n")
     assert "without" in check(readme, results)[0]
 
 
@@ -113,6 +115,13 @@ def _paper_report(tmp_path) -> Path:
         "erra/unseen_noun": build_report(rows(3), {**meta, "split": "unseen_noun"}),
     }
     report = build_paper_report(reports, {"stage_seconds": {"generate": 61.0}, "total_seconds": 4200.0})
+    suite = tmp_path / "outputs" / "paper_cpu"
+    for label, ok in (("erra", 4), ("erra/unseen_noun", 3)):  # the ledgers erra-eval left
+        ledger = (
+            suite / label.replace("/", "/eval/") / ("trials.jsonl" if "/" in label else "eval/trials.jsonl")
+        )
+        ledger.parent.mkdir(parents=True, exist_ok=True)
+        ledger.write_text("".join(json.dumps(r) + "\n" for r in rows(ok)))
     path = tmp_path / "outputs" / "paper_cpu" / "report" / "report.json"
     path.parent.mkdir(parents=True)
     path.write_text(json.dumps(report))
@@ -142,6 +151,38 @@ def test_a_suite_s_paper_report_renders_as_the_paper_s_tables(tmp_path):
     readme.write_text(text.replace("| ERRA (ours) | 4 | 100.0%", "| ERRA (ours) | 4 | 99.0%"))
     (problem,) = check(readme, results)
     assert "'paper_cpu' table differs" in problem
+    readme.write_text(text)
+    # Every cell comes back from the committed trials; a trial changed there is a cell that no longer does.
+    trials = read_trials(results / "paper_cpu_trials.jsonl.gz")
+    assert {t["row"] for t in trials} == {"erra", "erra/unseen_noun"} and len(trials) == 8
+    trials[0]["plan_success"] = False
+    write_trials(results / "paper_cpu_trials.jsonl.gz", trials)
+    problems = check(readme, results)
+    assert problems and all("from 4 trials" in p for p in problems)
+    assert any("tab2:erra (erra) total plan_success: 1.0 published, 0.75" in p for p in problems)
+
+
+def test_the_wall_time_of_usr_bin_time_travels_with_the_record(tmp_path):
+    readme, results = tmp_path / "README.md", tmp_path / "docs" / "results"
+    readme.write_text("<!-- results:paper_cpu:start -->\n<!-- results:paper_cpu:end -->\n")
+    time_file = tmp_path / "paper.time"
+    time_file.write_text(
+        "\tElapsed (wall clock) time (h:mm:ss or m:ss): 1:52:03\n\tMaximum resident set size (kbytes): 123\n"
+        "\tExit status: 3\n"
+    )
+    report = _paper_report(tmp_path)
+    publish("paper_cpu", report, "make paper", readme=readme, results_dir=results, time_file=time_file)
+    record = json.loads((results / "paper_cpu.json").read_text())
+    assert record["wall_time"] == {
+        "elapsed": "1:52:03",
+        "seconds": 6723.0,
+        "max_rss_kb": 123,
+        "exit_status": 3,
+    }
+    assert "112 min wall (`/usr/bin/time`)" in readme.read_text()
+    time_file.write_text("nothing")
+    with pytest.raises(ValueError, match="no /usr/bin/time -v output"):
+        publish("paper_cpu", report, "make paper", readme=readme, results_dir=results, time_file=time_file)
 
 
 def test_a_paper_report_without_a_tab2_row_is_refused(tmp_path):
