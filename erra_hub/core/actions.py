@@ -1,4 +1,4 @@
-"""The factorised discrete action of the fine MDP (DESIGN section 5), shared by skills and policies.
+"""The factorised discrete action of the fine MDP (docs/design.md), shared by skills and policies.
 
 An action is five integer bins ``(x, y, z, yaw, close)``. The arm first rises to the travel height
 (unless the target z level equals the current one, then it slides horizontally at that height),

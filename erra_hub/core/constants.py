@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-# Camera (DESIGN section 3): depth in metres, float32, H x W.
+# Camera (docs/design.md): depth in metres, float32, H x W.
 DEPTH_HEIGHT = 240
 DEPTH_WIDTH = 320
 # Stored depth (datasets, Rerun): uint16 millimetres, lossless on the simulator's 1 mm grid.

@@ -1,4 +1,4 @@
-"""The action-language grammar of ERRA (paper supplementary, DESIGN section 4).
+"""The action-language grammar of ERRA (paper supplementary; docs/design.md, "Tasks and the action language").
 
 Every module that produces or consumes an action-language step (oracle, scripted skills, datasets,
 planner decoding constraints, the fine policy's text encoder, evaluation) uses this module; nothing
@@ -155,7 +155,7 @@ def split_plan(text: str) -> list[str]:
     return [s.strip() for s in text.split(PLAN_SEPARATOR.strip()) if s.strip()]
 
 
-# Word replacements of the paper's generalisation table (Tab. 3), DESIGN section 4.
+# Word replacements of the paper's generalisation table (Tab. 3).
 UNSEEN_VERBS: dict[str, tuple[str, ...]] = {
     "put": ("move", "place", "pick"),
     "cut": ("chop", "slice"),

@@ -41,7 +41,10 @@ TEMPLATE_DIR = Path(__file__).resolve().parents[2] / "dataset_cards"
 CARD_TAGS = ["LeRobot", "erra", "pybullet", "simulation", "depth", "tactile", "language-conditioned"]
 
 FEATURE_DOCS: dict[str, str] = {
-    DEPTH_KEY: "depth image, uint16 millimetres (read as float32 in `depth_output_unit`, 'mm' or 'm')",
+    DEPTH_KEY: (
+        "depth image of the oblique camera (it looks down at the table at an angle from in front of the robot), "
+        "uint16 millimetres (read as float32 in `depth_output_unit`, 'mm' or 'm')"
+    ),
     STATE_KEY: "binary tactile bit: 1 when an object is held between both fingers",
     NEXT_STEP_KEY: "label: the oracle's next action-language step",
     PLAN_KEY: 'the oracle\'s remaining plan, steps joined by "; " (Infer-all target)',

@@ -1,4 +1,4 @@
-"""``erra_hub/ErraSkill-v0``: the fine-resolution MDP of DESIGN section 5 (one skill = one episode)."""
+"""``erra_hub/ErraSkill-v0``: the fine-resolution MDP (one skill = one episode; docs/design.md)."""
 
 from __future__ import annotations
 

@@ -77,7 +77,7 @@ class ErraEnvBase(gym.Env):
 
 
 class ErraTaskEnv(ErraEnvBase):
-    """A whole ERRA task (DESIGN section 4) as one continuous episode; no scene rebuilds between steps.
+    """A whole ERRA task (docs/design.md) as one continuous episode; no scene rebuilds between steps.
 
     ## Observation Space
     ``Dict(depth: Box(0, 2.6, (240, 320), float32) metres, tactile: Box(0, 1, (1,), float32),

@@ -51,7 +51,7 @@ tags:
 The PyBullet world of ERRA (*An Embodied Representation and Reasoning Architecture for
 Long-horizon Language-conditioned Manipulation Tasks*, RA-L 2023) as reproduced by
 erra-hub: a Franka Panda with a parallel gripper, a
-top-down depth camera, a binary tactile sensor and 17 language-conditioned tasks.
+oblique depth camera, a binary tactile sensor and 17 language-conditioned tasks.
 
 ## Load it
 

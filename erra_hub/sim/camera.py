@@ -1,4 +1,4 @@
-"""The fixed top-down-ish depth camera of DESIGN section 3, rendered by PyBullet.
+"""The fixed oblique depth camera (docs/design.md, "The world"), rendered by PyBullet.
 
 Its pose, randomisation and geometry are the one camera model of ``erra_hub.core.camera``.
 """

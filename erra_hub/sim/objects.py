@@ -26,7 +26,7 @@ from erra_hub.core.language import (
 )
 from erra_hub.core.language import KNIFE as KNIFE_NAME
 
-# Roles an object can play in a scene (DESIGN section 4).
+# Roles an object can play in a scene (docs/design.md, "Tasks and the action language").
 DRAWER_ITEM, CUTTABLE, KNIFE, TRASH, ROUND, DISTRACTOR, HALF = (
     "drawer_item",
     "cuttable",

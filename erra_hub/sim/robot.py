@@ -1,4 +1,4 @@
-"""Franka Panda (from ``pybullet_data``) moved by IK through the 4-DoF primitives of DESIGN section 5.
+"""Franka Panda (from ``pybullet_data``) moved by IK through the 4-DoF primitives (docs/design.md).
 
 Grasps are physical: the two fingers are position-driven with a bounded force and whatever they hold
 stays in the hand only through contact friction. Nothing is ever attached with a constraint.

@@ -1,4 +1,4 @@
-"""The 17 ERRA tasks of DESIGN section 4 (short, long-horizon and hybrid), in the paper's order."""
+"""The 17 ERRA tasks (short, long-horizon and hybrid) in the paper's order (docs/design.md)."""
 
 from __future__ import annotations
 

@@ -37,7 +37,7 @@ APPLICATION_ID = "erra_hub"
 
 # Event kinds with a style in the viewer; any other string is logged as a warning.
 SUCCESS, FAILURE = "success", "failure"  # the episode's outcome
-# Perturbations (DESIGN section 7), as ``erra_hub.eval.perturbations`` names them ("slip:<key>", "human_add:<key>").
+# Perturbations (docs/design.md), as ``erra_hub.eval.perturbations`` names them ("slip:<key>", "human_add:<key>").
 SLIP, OBJECT_ADDED = "slip", "human_add"
 STEP_SUCCESS, STEP_FAILED = "step_success", "step_failed"  # one action-language step's skill
 # kind -> (TextLog level, RGB, marker shape)
