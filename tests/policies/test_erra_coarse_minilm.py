@@ -220,3 +220,28 @@ def test_unusual_instructions_get_a_step_or_a_stated_truncation(trained):
     for bad in ([""], ["   "], "Please cut the apple", []):
         with pytest.raises(ValueError):
             policy.predict_next_step(bad, depth, [0])
+
+
+def test_the_shipped_planner_trains_bit_for_bit_twice(coarse_dataset_root, tmp_path):
+    """The same erra-train-coarse command twice on one machine writes the same weights, byte for byte (word
+    dropout, the image shifts, the loader worker and the MiniLM state cache all draw from the seeded run)."""
+    import hashlib
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).parent / "erra-train-coarse"
+
+    def train(out: Path) -> str:
+        cmd = [str(exe), "--dataset.repo_id=local/erra-coarse-synthetic", f"--dataset.root={coarse_dataset_root}",
+               f"--output_dir={out}", "--policy.device=cpu", "--policy.push_to_hub=false", "--batch_size=8",
+               "--steps=10", "--save_freq=10", "--log_freq=5", "--num_workers=1", "--seed=1000"]  # fmt: skip
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+        weights = out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
+        return hashlib.sha256(weights.read_bytes()).hexdigest()
+
+    first, second = train(tmp_path / "a"), train(tmp_path / "b")
+    assert first == second

@@ -504,7 +504,12 @@ class ErraCoarsePolicy(PreTrainedPolicy):
     # ----------------------------------------------------------------------------- save / load
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
+        from erra_hub.digests import WEIGHTS_FILE, sort_safetensors_metadata
+
         super()._save_pretrained(save_directory, state_dict=state_dict)
+        sort_safetensors_metadata(
+            save_directory / WEIGHTS_FILE
+        )  # the tied T5 embeddings: same weights, same bytes
         self.model.tokenizer.save_pretrained(str(save_directory / TOKENIZER_DIR))
         self.model.t5.get_base_model().config.to_json_file(
             str(_mkdir(save_directory / T5_CONFIG_DIR) / "config.json")
