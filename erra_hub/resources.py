@@ -7,7 +7,9 @@ The figures are measured, per generated episode and per training process:
   twice that;
 * each training that reads a dataset keeps an Arrow copy of it in the run's folder while it runs
   (``erra_hub.datasets.cache``): about the dataset's size, per training running at once;
-* ``TRAINING_PROCESS_BYTES`` of memory per training beside its decoded-frame cache (``ERRA_FRAME_CACHE_GB``).
+* ``TRAINING_PROCESS_BYTES`` of memory per training beside its decoded-frame cache, which holds at most
+  ``ERRA_FRAME_CACHE_GB`` and at most the decoded frames of the dataset: ``DECODED_BYTES_PER_EPISODE``, the
+  rollouts' 9 frames an episode of 240 x 320 uint16 depth (the planner's pairs are fewer, 5 an episode).
 
 ``erra-run`` prints what it needs and what there is, and refuses to start when there is not enough;
 ``ERRA_SKIP_RESOURCE_CHECK=1`` starts anyway.
@@ -22,6 +24,7 @@ from pathlib import Path
 
 DISK_BYTES_PER_EPISODE = 0.67e6  # both datasets, final (paper_cpu: 3.4 GB for 5,100 episodes)
 TRAINING_PROCESS_BYTES = 2.0e9  # a training process beside its frame cache (torch, the model, the loader)
+DECODED_BYTES_PER_EPISODE = 1.4e6  # 9 rollout frames of 240 x 320 x 2 bytes (paper_cpu: 9.05 an episode)
 SKIP_ENV = "ERRA_SKIP_RESOURCE_CHECK"
 
 
@@ -38,7 +41,8 @@ def run_needs(episodes: int, generate: bool, trainings_at_once: int, train: bool
 
     data = episodes * DISK_BYTES_PER_EPISODE
     disk = (2 * data if generate else 0.0) + (data if train else 0.0)
-    memory = trainings_at_once * (cache_bytes_from_env() + TRAINING_PROCESS_BYTES) if train else 0.0
+    cache = min(cache_bytes_from_env(), episodes * DECODED_BYTES_PER_EPISODE)
+    memory = trainings_at_once * (cache + TRAINING_PROCESS_BYTES) if train else 0.0
     return Needs(disk, memory)
 
 

@@ -26,6 +26,7 @@ ALLOWED: dict[str, set[str]] = {
     "digests": set(),
     "checkpoints": {"digests"},
     "commands": set(),
+    "resources": {"datasets"},
     "sim": {"core"},
     "tasks": {"core", "sim"},
     "envs": {"core", "sim", "tasks"},
@@ -38,7 +39,7 @@ ALLOWED: dict[str, set[str]] = {
     "docs_results": {"eval"},
     "lerobot_plugins": {"envs", "policies"},
     "dagger": {"datasets", "rl", "policies", "envs", "tasks"},
-    "recipe": {"datasets", "hub", "eval", "rl", "policies", "envs", "tasks", "dagger"},
+    "recipe": {"datasets", "hub", "eval", "rl", "policies", "envs", "tasks", "dagger", "resources"},
     "suite": {"recipe", "eval"},
     "scripts": {
         "datasets",

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from erra_hub.core.actions import ACTION_NVEC
+from erra_hub.core.constants import OBS_PRIMITIVE_INDEX
 from erra_hub.datasets.features import rollout_features
 from erra_hub.datasets.relabel import (
     PART_LEDGER,
@@ -124,3 +125,43 @@ def test_aggregate_with_the_oracle_rollouts(tmp_path, both_root):
             [("lab/erra-coarse-pairs", both_root / "erra-coarse-pairs")], "x/y", tmp_path / "bad"
         )
     assert not (tmp_path / "bad").exists()
+
+
+class OracleWatcher(OffByThree):
+    """OffByThree that, at each state it is asked to act in, asks the scripted skill itself what the expert
+    would do there (from the env's world, not from anything the recorder computed)."""
+
+    def __init__(self, envs: list):
+        super().__init__()
+        self.envs, self.expert = envs, []
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        from erra_hub.tasks.skills import oracle_action
+
+        env = self.envs[-1].unwrapped
+        assert int(obs[OBS_PRIMITIVE_INDEX]) == env.k  # the state the actor sees is the env's
+        self.expert.append(oracle_action(env.world, env.ctx, env.k).tolist())
+        return super().__call__(obs)
+
+
+def test_a_dagger_label_is_the_oracles_action_in_the_state_the_policy_visited(tmp_path, monkeypatch):
+    import gymnasium as gym
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    envs, make = [], gym.make
+
+    def recording_make(*args, **kwargs):
+        envs.append(make(*args, **kwargs))
+        return envs[-1]
+
+    monkeypatch.setattr(gym, "make", recording_make)
+    actor = OracleWatcher(envs)
+    ledger = write_relabel_part(tmp_path, _part(), actor)
+    labels = [p["label"] for e in ledger["episodes"] for p in e["primitives"]]
+    assert len(actor.expert) == len(labels) == ledger["frames"] > 2
+    assert labels == actor.expert
+    ds = LeRobotDataset("lab/erra-rollouts-dagger-part-00", root=tmp_path / "part-00" / "data")
+    stored = [ds[i]["action"].tolist() for i in range(ds.num_frames)]
+    assert stored == actor.expert
+    # the actor's states are not the oracle's: at least one label differs from the action executed there
+    assert any(label != [3, 16, 1, 0, 1] for label in labels)

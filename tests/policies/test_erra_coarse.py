@@ -668,7 +668,7 @@ def test_missing_label_for_infer_all_is_a_clear_error():
 
 
 def test_lerobot_train_cli_writes_a_loadable_checkpoint(coarse_dataset_root, tmp_path, monkeypatch):
-    """The issue's command, through lerobot-train's own entry point (draccus CLI + plugin discovery)."""
+    """The README's command, through lerobot-train's own entry point (draccus CLI + plugin discovery)."""
     from lerobot.scripts.lerobot_train import train
 
     out = tmp_path / "out"

@@ -144,6 +144,16 @@ def install_fakes(tmp_path, monkeypatch, fake: FakeCommands) -> FakeCommands:
     return fake
 
 
+@pytest.fixture(autouse=True)
+def roomy_machine(monkeypatch):
+    """The recipes' tests run beside whatever else the machine runs: their resource check sees a machine with
+    room (tests/recipes/test_resources.py sets the figures it tests)."""
+    from erra_hub import resources
+
+    monkeypatch.setattr(resources, "_free_disk", lambda path: 10**13)
+    monkeypatch.setattr(resources, "_available_memory", lambda: 10**13)
+
+
 @pytest.fixture
 def fake_recipe(tmp_path, monkeypatch):
     fake = install_fakes(tmp_path, monkeypatch, FakeCommands(tmp_path / "hub"))

@@ -196,8 +196,8 @@ def test_micro_recipe_end_to_end_offline(tmp_path, monkeypatch):
         ErraFinePolicy.from_pretrained(str(runner.fine_model())),
     )
     assert np.array_equal(
-        hub_fine.act(depth, ["Grasp a round object"], [0]),
-        local_fine.act(depth, ["Grasp a round object"], [0]),
+        hub_fine.act(depth, ["Grasp a round object"], [0], primitive_index=[0]),
+        local_fine.act(depth, ["Grasp a round object"], [0], primitive_index=[0]),
     )
     hub_c, local_c = (
         ErraCoarsePolicy.from_pretrained("lab/erra-coarse"),

@@ -39,6 +39,25 @@ def test_what_is_done_needs_nothing_more(fake_recipe, monkeypatch):
 
 def test_the_needs_grow_with_the_data_and_the_trainings_at_once():
     one = resources.run_needs(100, generate=True, trainings_at_once=1, train=True)
-    two = resources.run_needs(200, generate=True, trainings_at_once=2, train=True)
-    assert two.disk_bytes == 2 * one.disk_bytes and two.memory_bytes == 2 * one.memory_bytes
+    assert (
+        resources.run_needs(200, generate=True, trainings_at_once=1, train=True).disk_bytes
+        == 2 * one.disk_bytes
+    )
+    assert (
+        resources.run_needs(100, generate=True, trainings_at_once=2, train=True).memory_bytes
+        == 2 * one.memory_bytes
+    )
     assert resources.run_needs(100, generate=False, trainings_at_once=2, train=False).disk_bytes == 0
+
+
+def test_the_frame_cache_needs_no_more_than_the_decoded_data():
+    small = resources.run_needs(2, generate=True, trainings_at_once=2, train=True)
+    assert small.memory_bytes == 2 * (
+        resources.TRAINING_PROCESS_BYTES + 2 * resources.DECODED_BYTES_PER_EPISODE
+    )
+    big = resources.run_needs(5100, generate=True, trainings_at_once=2, train=True)
+    from erra_hub.datasets.frame_cache import cache_bytes_from_env
+
+    assert big.memory_bytes == 2 * (
+        resources.TRAINING_PROCESS_BYTES + cache_bytes_from_env()
+    )  # the budget caps it

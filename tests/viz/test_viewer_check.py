@@ -63,6 +63,38 @@ def test_panel_regions_follow_the_blueprint_shares():
         vc.find_viewport(np.full((H, W, 3), 200, np.uint8))  # a blank page is not the viewer
 
 
+SHOTS = Path(__file__).resolve().parents[1] / "artifacts" / "viewer"
+
+
+def _shot(name: str) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(SHOTS / f"{name}.png").convert("RGB"))
+
+
+@pytest.mark.parametrize("omitted", [None, *vc.STREAMS])
+def test_the_regions_read_real_screenshots_of_rerun_s_layout(omitted):
+    """Screenshots of Rerun's web viewer taken by ``make viewer-check`` (``ARGS="--omit <stream>"`` for the
+    others, each copied from outputs/viewer_check/viewer.png): the full episode passes, and an episode
+    recorded without one stream fails on that panel alone. A change to the blueprint's shares, the tab bar
+    or the viewport search that moves a region off its panel fails here."""
+    img = _shot("full" if omitted is None else f"no_{omitted}")
+    assert img.shape[:2] == (vc.VIEWPORT[1], vc.VIEWPORT[0])
+    failing = {s.panel for s in vc.panel_stats(img) if not s.ok}
+    assert failing == (set() if omitted is None else {omitted})
+
+
+def test_the_viewport_found_in_a_real_screenshot_is_between_rerun_s_panels():
+    img = _shot("full")
+    box = vc.find_viewport(img)
+    w, h = vc.VIEWPORT
+    # Rerun 0.33's default layout at 1600 x 1000: blueprint panel left, selection panel right, time panel below
+    assert 0.08 * w < box.x0 < 0.25 * w and 0.75 * w < box.x1 < 0.92 * w
+    assert box.y0 < 0.06 * h and 0.7 * h < box.y1 < 0.92 * h
+    regions = vc.panel_regions(box)
+    assert all(box.x0 <= r.x0 < r.x1 <= box.x1 and box.y0 <= r.y0 < r.y1 <= box.y1 for r in regions.values())
+
+
 def _rrd(path: Path, version: tuple[int, int, int]) -> Path:
     path.write_bytes(b"RRF2" + bytes([*version, 0]) + b"\x01\x00" * 8)
     return path

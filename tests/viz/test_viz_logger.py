@@ -95,7 +95,7 @@ def test_blueprint_and_rrd_verify(logged_episode):
 
 def test_rrd_size_per_frame(logged_episode):
     """~77 KB of blueprint, then ~45 KB of PNG depth + ~17 KB of points per observation: a 10-step
-    episode (about 20 observations) stays under 2 MB, within the issue's 'a few MB'."""
+    episode (about 20 observations) stays under 2 MB, a few MB."""
     assert logged_episode.path.stat().st_size < 100e3 + 80e3 * len(logged_episode.depths)
 
 
