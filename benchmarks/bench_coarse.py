@@ -1,4 +1,4 @@
-"""Benchmark of the ``erra_coarse`` planner (issue 4's acceptance numbers).
+"""Benchmark of the ``erra_coarse`` planner.
 
     python benchmarks/bench_coarse.py --dataset-root DIR --repo-id lab/erra-coarse-pairs --out outputs/bench_coarse
     python benchmarks/bench_coarse.py --synthetic 200 --out outputs/bench_coarse_synthetic   # no dataset needed

@@ -1,4 +1,4 @@
-"""Benchmark of the ``erra_fine`` policy on ``erra_hub/ErraSkill-v0`` (issue 5's acceptance numbers).
+"""Benchmark of the ``erra_fine`` policy on ``erra_hub/ErraSkill-v0``.
 
     python benchmarks/bench_fine.py --policy bc=outputs/fine_bc/checkpoints/last/pretrained_model \
         --policy dagger=outputs/fine_dagger/checkpoints/last/pretrained_model --episodes-per-skill 50 \

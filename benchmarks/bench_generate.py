@@ -11,7 +11,7 @@ What it measures, in one process and one run (so all numbers share the machine's
    adds worker start-up (each spawned worker imports LeRobot/torch) and the merge.
 3. ``read``: samples/s through ``LeRobotDataset`` + ``torch.utils.data.DataLoader`` (batch 64).
 
-Targets (issue 3): W=2 steady >= 1.7x W=1; generation per pair within 1.5x of the bare simulation
+Targets: W=2 steady >= 1.7x W=1; generation per pair within 1.5x of the bare simulation
 per pair; peak memory per worker <= 1.5 GB. On a shared machine, read ``load_avg`` next to the ratios.
 """
 

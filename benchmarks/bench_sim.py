@@ -1,7 +1,7 @@
 """Simulator benchmark (not a test): ratios measured side by side in one run.
 
     python benchmarks/bench_sim.py [--episodes 8] [--env-steps 150] [--out outputs/bench_sim]
-    python benchmarks/bench_sim.py --baseline-tree /tmp/erra_before [--reps 2]   # against older code
+    python benchmarks/bench_sim.py --baseline-tree ../erra_before [--reps 2]   # against older code
 
 What one measurement (one fresh process per code tree) holds:
 
@@ -9,12 +9,12 @@ What one measurement (one fresh process per code tree) holds:
    Panda and 8 small cubes on a plane, nothing of this package), the machine's yardstick.
 2. ``oracle_s_per_decision``: the oracle loop as ``erra-oracle --workers 1`` runs it (no recording) on
    clean_table, put_into_drawer, cut_object and pick_all_round, test seeds; its ratio to ``frame_s`` is
-   the issue-16 target (was 4.8-5.1; target <= 2.5). Also the render / primitive / reset split.
+   the target (was 4.8-5.1; target <= 2.5). Also the render / primitive / reset split.
 3. ``env_steps_per_s``: ``erra_hub/ErraSkill-v0`` (``continue_task=True``, as ``erra-train-fine`` runs it)
    in one process and in two at once, driven by a seeded behaviour policy: the oracle's action with
    probability 0.7, otherwise a uniformly random action, so skills both succeed and fail.
 
-With ``--baseline-tree DIR`` (a checkout of older code, e.g. ``git worktree add /tmp/erra_before HEAD~1``)
+With ``--baseline-tree DIR`` (a checkout of older code, e.g. ``git worktree add ../erra_before HEAD~1``)
 the measurement alternates between DIR and this tree ``--reps`` times (B, A, B, A ...), each in its own
 process (``PYTHONPATH`` picks the tree), and prints the speed-up of every rate as the ratio of medians.
 Writes ``<out>/bench_sim.json`` and ``<out>/bench_sim.md``.
@@ -46,7 +46,7 @@ def _seed_and_oracle():
     try:
         from erra_hub.core.seeds import episode_seed
         from erra_hub.envs.oracle import run_oracle_episode
-    except ImportError:  # before the core floor (issue 19)
+    except ImportError:  # code from before erra_hub.core
         from erra_hub.eval.oracle import run_oracle_episode
         from erra_hub.seeds import episode_seed
     return episode_seed, run_oracle_episode
@@ -260,7 +260,7 @@ def render_md(report: dict) -> str:
             b = report["baseline"][k]
             row += f" {b:.4g} | {report['speedup'][k]:.2f}x |" if k in report["speedup"] else f" {b:.4g} | |"
         lines.append(row)
-    lines += ["", "Targets (issue 16): oracle decision <= 2.5 frames; env steps/s per process >= 2x the"]
+    lines += ["", "Targets: oracle decision <= 2.5 frames; env steps/s per process >= 2x the"]
     lines += ["baseline; two processes >= 1.7x one. Medians over the runs in `runs`."]
     return "\n".join(lines) + "\n"
 

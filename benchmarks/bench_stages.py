@@ -1,6 +1,6 @@
 """The quickstart's simulator-bound stages, end to end, against older code, side by side in one run.
 
-    HF_HUB_OFFLINE=1 python benchmarks/bench_stages.py --baseline-tree /tmp/erra_before \
+    HF_HUB_OFFLINE=1 python benchmarks/bench_stages.py --baseline-tree ../erra_before \
         --coarse outputs/quickstart/train_coarse/checkpoints/last/pretrained_model \
         --fine outputs/quickstart/train_fine/bc/checkpoints/last/pretrained_model \
         --episodes-per-task 10 --trials-per-task 5 --out outputs/bench_stages
@@ -16,7 +16,7 @@ with ``PYTHONPATH`` set to the tree, the commands the quickstart's stages run:
 Both trees load the same weights, so the difference is the code's (``--baseline-fine``: the motor
 policy's checkpoint with its config rewritten for an older tree, e.g. without fields added since). Prints and writes (``<out>/bench_stages.json``
 and ``.md``) the wall seconds of each and the speed-up (baseline seconds / these seconds, medians).
-Target (issue 16): generate and evaluate each >= 1.6x.
+Target: generate and evaluate each >= 1.6x.
 """
 
 from __future__ import annotations
@@ -163,7 +163,7 @@ def main() -> None:
     ]
     for s in keys:
         md.append(f"| {s[:-2]} | {med['baseline'][s]:.1f} | {med['current'][s]:.1f} | {speedup[s]:.2f}x |")
-    md += ["", "Target (issue 16): each >= 1.6x."]
+    md += ["", "Target: each >= 1.6x."]
     (args.out / "bench_stages.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
 

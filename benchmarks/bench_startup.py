@@ -1,6 +1,6 @@
 """Fixed start-up costs of the push and evaluate stages, this tree against a baseline tree (not a test).
 
-    python benchmarks/bench_startup.py --baseline-tree /tmp/erra_before --coarse DIR --fine DIR --dataset DIR
+    python benchmarks/bench_startup.py --baseline-tree ../erra_before --coarse DIR --fine DIR --dataset DIR
         [--reps 2] [--out outputs/bench_startup]
 
 Per tree, in a fresh process each, trees alternating (a busy machine slows both alike), into a private

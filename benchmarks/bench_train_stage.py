@@ -1,6 +1,6 @@
 """The quickstart's training stage (train_coarse beside train_fine), this tree against a baseline tree (not a test).
 
-    python benchmarks/bench_train_stage.py --baseline-tree /tmp/erra_before --data-root DATA
+    python benchmarks/bench_train_stage.py --baseline-tree ../erra_before --data-root DATA
         [--recipe recipes/quickstart.yaml] [--scale 0.5] [--reps 2] [--out outputs/bench_train_stage]
 
 Each run is ``erra-run <recipe> --from train_coarse --to train_fine`` in a fresh output folder whose ``data``

@@ -1,8 +1,8 @@
 """Seconds per training step of the planner or the motor policy, this tree against a baseline tree, side by
 side (not a test).
 
-    python benchmarks/bench_train_step.py --baseline-tree /tmp/erra_before [--policy coarse|fine]
-        [--recipe recipes/quickstart.yaml] [--baseline-recipe /tmp/erra_before/recipes/quickstart.yaml]
+    python benchmarks/bench_train_step.py --baseline-tree ../erra_before [--policy coarse|fine]
+        [--recipe recipes/quickstart.yaml] [--baseline-recipe ../erra_before/recipes/quickstart.yaml]
         [--steps 30] [--reps 3] [--threads 1] [--out outputs/bench_train_step]
 
 ``--baseline-recipe`` (default: ``--recipe``) lets the baseline tree train with its own settings, so a change of

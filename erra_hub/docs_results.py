@@ -116,7 +116,8 @@ def paper_record(
 
 
 def render_paper_block(record: dict) -> str:
-    """The README block of a paper record: a caption naming the run, Tab. 2 / Tab. 3, perturbations, claims."""
+    """The README block of a paper record: a caption naming the run, Tab. 2 / Tab. 3 and the perturbations (the
+    claims table is in the run's ``report.md``)."""
     report = record["report"]
     caption = f"`{record['command']}` on {record['date']}, {record['machine']}"
     if record.get("wall_time"):
@@ -131,7 +132,7 @@ def render_paper_block(record: dict) -> str:
         f" (`docs/results/{record['name']}.json`; source: {record['source']}). Ours: rate [95% Wilson "
         "interval] on test seeds; the paper's rows: its Tab. 2 / Tab. 3 (500 trials per task)."
     )
-    lines = [caption, "", *paper_tables(report, level="####")]
+    lines = [caption, "", *paper_tables(report, level="####", claims=False)]
     if report.get("stage_seconds"):
         lines += ["", _stages_line(report["stage_seconds"])]
     return "\n".join(lines)

@@ -1,8 +1,8 @@
 """What users read names no machine paths, no work sessions and no missing design document.
 
-README.md, docs/ (result files included), model_cards/, dataset_cards/ and recipes/ are read by people who
-have neither the machine the results came from nor its scratch folders: a command that reproduces a result
-uses paths relative to the repository (or ``$OUT``), and the design is ``docs/design.md``.
+README.md, docs/ (result files included), model_cards/, dataset_cards/, recipes/, benchmarks/ and scripts/ are
+read by people who have neither the machine the results came from nor its scratch folders: a command that
+reproduces a result uses paths relative to the repository (or ``$OUT``), and the design is ``docs/design.md``.
 """
 
 import re
@@ -10,13 +10,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 # What users read, relative to the repository: files, or folders searched recursively.
-USER_FACING = ("README.md", "docs", "model_cards", "dataset_cards", "recipes")
+USER_FACING = ("README.md", "docs", "model_cards", "dataset_cards", "recipes", "benchmarks", "scripts")
 FORBIDDEN = {
     "a machine path (/tmp/)": re.compile(r"/tmp/"),
     "a machine path (/root/)": re.compile(r"/root/"),
     "a machine path (/work/)": re.compile(r"/work/"),
     "a work session": re.compile(r"[Ss]ession [0-9]"),
     "a work item": re.compile(r"\b[Tt]he issue\b"),
+    "a numbered work item": re.compile(r"\b[Ii]ssue[- ]?#?[0-9]+"),
     "a design document that is not in the repository": re.compile(r"DESIGN section"),
 }
 

@@ -129,7 +129,7 @@ def _better(a: dict | None, b: dict | None, metric: str, family: str = "total") 
 
 
 def claims(tab2: dict, tab3: dict, pert: list[dict]) -> list[dict]:
-    """The paper's claims and the issue's targets, each with its measured value and verdict."""
+    """The paper's claims and the suite's targets, each with its measured value and verdict."""
     erra = tab2.get("erra")
     out = []
 
@@ -240,9 +240,9 @@ def _claim_line(c: dict) -> str:
     return f"| {c['claim']}{goal} | {shown if shown is not None else '-'} | {verdict} |"
 
 
-def paper_tables(report: dict, level: str = "##") -> list[str]:
-    """Tab. 2, Tab. 3, the perturbations, any other rows and the claims, as markdown lines under ``level``
-    headings (``report.md`` and the README's results section both show them)."""
+def paper_tables(report: dict, level: str = "##", claims: bool = True) -> list[str]:
+    """Tab. 2, Tab. 3, the perturbations, any other rows and (``claims``) the claims, as markdown lines under
+    ``level`` headings (``report.md`` shows them all, the README's results section all but the claims)."""
     lines = [
         *_tab(
             report["tab2"],
@@ -270,6 +270,8 @@ def paper_tables(report: dict, level: str = "##") -> list[str]:
         lines += ["", f"{level} Other rows", "", *_header("Row")]
         for label, rep in report["other"].items():
             lines.append(f"| {label} | {_trials(rep)} | " + " | ".join(_family_cells(rep)) + " |")
+    if not claims:
+        return lines
     lines += [
         "",
         f"{level} Claims and targets, as measured",
