@@ -6,9 +6,10 @@ uninterrupted run of it (not a test: about 10 minutes on 2 cores).
 1. Runs ``erra-run`` on a micro recipe (both datasets of 2 tasks, the two trainings, the pushes, an evaluation
    with an extra split) once, uninterrupted: the reference, and its wall time ``T``.
 2. Runs the same recipe into a second folder, killing ``erra-run`` and everything it started (its process
-   group) with SIGKILL after a random time in ``[2 s, T / 2]`` (seeded), ``--kills`` times, each time
-   starting it again as a user would; then lets it finish. Which stage each kill hit is read from the
-   stage markers the runner leaves (``.stages/<stage>.attempt``).
+   group) with SIGKILL ``--kills`` times, each time starting it again as a user would; then lets it finish.
+   The kills take the stages in turn (generate, the trainings, push, evaluate, generate, ...), each at a
+   seeded uniform moment of the first half of that stage in the reference run, counted from when the stage starts
+   (the runner's ``.stages/<stage>.attempt`` marker); a resumed stage can be hit again.
 3. Compares the two runs: both datasets table for table (every parquet file and ``meta/info.json``), the
    two trained ``model.safetensors`` (sha256), every evaluation's trials (without their timings) and
    the reports' success rates. The first difference is named.
@@ -85,6 +86,31 @@ def _start(recipe: Path, where: Path, log) -> subprocess.Popen:
 
 def _stages_running(where: Path) -> list[str]:
     return sorted(p.stem for p in (where / "run" / ".stages").glob("*.attempt"))
+
+
+def kill_plan(reference_run: Path, kills: int, rng: random.Random) -> list[tuple[str, float]]:
+    """``kills`` (stage, seconds into it) in stage order: the stages of the reference run taken in turn, each
+    kill at a uniform moment of the first half of that stage in the reference (a resumed stage is shorter)."""
+    spans = []
+    for stage in ("generate", "train_coarse", "train_fine", "push", "evaluate"):
+        marker = reference_run / ".stages" / f"{stage}.done"
+        if marker.exists():
+            spans.append((stage, float(json.loads(marker.read_text())["seconds"])))
+    chosen = [spans[i % len(spans)] for i in range(kills)]
+    order = {s: i for i, (s, _) in enumerate(spans)}
+    chosen.sort(key=lambda s: order[s[0]])
+    return [(stage, rng.uniform(0.5, max(1.0, seconds / 2))) for stage, seconds in chosen]
+
+
+def _wait_for_stage(where: Path, stage: str, proc: subprocess.Popen) -> bool:
+    """Until ``stage`` runs in ``where`` (True), or is done / the run ended (False)."""
+    stages = where / "run" / ".stages"
+    while True:
+        if (stages / f"{stage}.attempt").exists():
+            return True
+        if (stages / f"{stage}.done").exists() or proc.poll() is not None:
+            return False
+        time.sleep(0.05)
 
 
 def _sha(path: Path) -> str:
@@ -173,25 +199,34 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"reference: {ref_s:.0f} s uninterrupted", flush=True)
 
-    rng = random.Random(args.seed)
+    plan = kill_plan(ref / "run", args.kills, random.Random(args.seed))
     kills, t1 = [], time.monotonic()
     with open(chaos / "erra-run.log", "w") as log:
-        while len(kills) < args.kills:
-            wait = rng.uniform(2.0, max(4.0, ref_s / 2))
-            proc = _start(chaos / "micro.yaml", chaos, log)
+        proc = None
+        for stage, offset in plan:
+            proc = proc or _start(chaos / "micro.yaml", chaos, log)
+            if not _wait_for_stage(chaos, stage, proc):
+                continue  # the stage was done before this kill's turn (an earlier run finished it)
             try:
-                proc.wait(timeout=wait)
-                print(f"  run {len(kills) + 1} finished before its kill at {wait:.1f} s", flush=True)
-                break
+                proc.wait(timeout=offset)
+                print(f"  {stage} ended before its kill at {offset:.1f} s into it", flush=True)
+                proc = None if proc.returncode is not None else proc
+                continue
             except subprocess.TimeoutExpired:
-                hit = _stages_running(chaos)
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-                kills.append({"after_s": round(wait, 1), "stages_running": hit})
-                eta = (time.monotonic() - t1) / len(kills) * (args.kills - len(kills))
-                print(f"  kill {len(kills)}/{args.kills} after {wait:.1f} s in {hit or ['(start-up)']}; "
-                      f"ETA {eta:.0f} s", flush=True)  # fmt: skip
-        rc = _start(chaos / "micro.yaml", chaos, log).wait()
+                pass
+            hit = _stages_running(chaos)
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            proc = None
+            kills.append({"stage": stage, "after_s": round(offset, 1), "stages_running": hit})
+            print(
+                f"  kill {len(kills)}/{len(plan)}: {offset:.1f} s into {stage} ({', '.join(hit)})", flush=True
+            )
+        if proc is not None:
+            proc.wait()
+        rc = _start(
+            chaos / "micro.yaml", chaos, log
+        ).wait()  # the run to its end (or a no-op if it got there)
     chaos_s = time.monotonic() - t1
     diff = first_difference(ref, chaos) if rc == 0 else f"the resumed run failed (exit {rc})"
     result = {
@@ -212,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"`{result['command']}`: reference {ref_s:.0f} s; chaos run {chaos_s:.0f} s with {len(kills)} kills.",
         "",
-        "| kill | after (s) | stages running |",
+        "| kill | seconds into the stage | stages running |",
         "|---|---|---|",
         *(f"| {i + 1} | {k['after_s']} | {', '.join(k['stages_running']) or 'start-up'} |" for i, k in enumerate(kills)),
         "",
