@@ -21,7 +21,6 @@ share nothing. Writes ``<out>/chaos_recipe.json`` and ``<out>/chaos_recipe.md``.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import random
@@ -111,10 +110,6 @@ def _wait_for_stage(where: Path, stage: str, proc: subprocess.Popen) -> bool:
         if (stages / f"{stage}.done").exists() or proc.poll() is not None:
             return False
         time.sleep(0.05)
-
-
-def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _tables(root: Path) -> dict[str, object]:

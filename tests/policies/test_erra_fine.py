@@ -530,6 +530,24 @@ def make_rollouts_dataset(root: Path, n_episodes: int):
     return ds
 
 
+def _lerobot_train_bc_argv(root, out) -> list[str]:
+    """``lerobot-train`` of ``erra_fine`` on the toy rollouts at ``root`` into ``out`` (steps and options added)."""
+    return [
+        "lerobot-train",
+        "--policy.discover_packages_path=erra_hub.policies",
+        "--policy.type=erra_fine",
+        "--policy.device=cpu",
+        "--dataset.repo_id=local/erra_rollouts_tiny",
+        f"--dataset.root={root}",
+        "--dataset.depth_output_unit=m",  # the toy dataset stores float metres; the preprocessor passes them
+        "--policy.depth_unit=m",
+        "--dataset.use_imagenet_stats=false",
+        "--batch_size=4",
+        "--num_workers=0",
+        f"--output_dir={out}",
+    ]
+
+
 @pytest.mark.parametrize(
     "use_primitive_index, any_valid",
     [(False, False), (True, False), (False, True)],
@@ -548,21 +566,10 @@ def test_lerobot_train_bc_end_to_end(tmp_path, monkeypatch, use_primitive_index,
     make_rollouts_dataset(root, n_episodes=4)
     out = tmp_path / "bc"
     argv = [
-        "lerobot-train",
-        "--policy.discover_packages_path=erra_hub.policies",
-        "--policy.type=erra_fine",
-        "--policy.device=cpu",
-        "--dataset.repo_id=local/erra_rollouts_tiny",
-        f"--dataset.root={root}",
-        "--dataset.depth_output_unit=m",  # the toy dataset stores float metres; the preprocessor passes them
-        "--policy.depth_unit=m",
-        "--dataset.use_imagenet_stats=false",
-        "--batch_size=4",
+        *_lerobot_train_bc_argv(root, out),
         "--steps=3",
         "--save_freq=3",
         "--log_freq=1",
-        "--num_workers=0",
-        f"--output_dir={out}",
         "--policy.preset=paper",
         f"--policy.use_primitive_index={str(use_primitive_index).lower()}",
     ]
@@ -605,22 +612,7 @@ def test_the_shipped_motor_policy_trains_through_lerobot_train_and_its_loss_fall
     root = tmp_path / "rollouts"
     make_rollouts_dataset(root, n_episodes=4)
     out = tmp_path / "bc"
-    argv = [
-        "lerobot-train",
-        "--policy.discover_packages_path=erra_hub.policies",
-        "--policy.type=erra_fine",
-        "--policy.device=cpu",
-        "--dataset.repo_id=local/erra_rollouts_tiny",
-        f"--dataset.root={root}",
-        "--dataset.depth_output_unit=m",
-        "--policy.depth_unit=m",
-        "--dataset.use_imagenet_stats=false",
-        "--batch_size=4",
-        "--steps=30",
-        "--save_freq=1",
-        "--num_workers=0",
-        f"--output_dir={out}",
-    ]
+    argv = [*_lerobot_train_bc_argv(root, out), "--steps=30", "--save_freq=1"]
     monkeypatch.setattr(sys, "argv", argv)
     lerobot_train.main()
     ds = LeRobotDataset("local/erra_rollouts_tiny", root=root, depth_output_unit="m")
