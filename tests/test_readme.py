@@ -101,7 +101,6 @@ def _yaml(name: str) -> dict:
 
 def _claims() -> list[tuple[str, tuple]]:
     """(pattern, the values its groups must equal, derived from the code, recipes and result files)."""
-    from erra_hub.docs_results import wall_time
     from erra_hub.scripts.erra_run import GATE_MISSED
     from erra_hub.sim.scenes import SCENES
     from erra_hub.tasks import TASK_IDS
@@ -109,8 +108,6 @@ def _claims() -> list[tuple[str, tuple]]:
 
     quick, paper = _yaml("quickstart.yaml"), _yaml("paper_cpu.yaml")
     published = json.loads((ROOT / "docs" / "results" / "quickstart.json").read_text())
-    qs_time = ROOT / "docs" / "results" / "bench" / "quickstart_0ac7839_time.txt"
-    assert qs_time.name.split("_")[1] in published["machine"]  # the time file of the published run
     gate = published["targets"]["plan_success"]
     margin_points = round(100 * (published["measured"]["plan_success"] - gate))
     erra = paper["members"]["erra"]["evaluate"]
@@ -126,7 +123,7 @@ def _claims() -> list[tuple[str, tuple]]:
         (r"Python (\d+\.\d+)", (".".join((ROOT / ".python-version").read_text().strip().split(".")[:2]),)),
         (r"on (\d+) CPU cores", (*cores,)),
         (r"quiet\s(\d+)-core machine", (*cores,)),
-        (r"then about (\d+) minutes", (round(wall_time(qs_time)["seconds"] / 60),)),
+        (r"then about (\d+) minutes", (round(published["wall_time"]["seconds"] / 60),)),  # /usr/bin/time
         (r"\((\d+) oracle episodes per task", (quick["generate"]["episodes_per_task"],)),
         (r"test seeds \((\d+) trials per task", (quick["evaluate"]["trials_per_task"],)),
         (r"seen split, (\d+) trials per task\)", (quick["evaluate"]["trials_per_task"],)),
